@@ -110,7 +110,12 @@ class HeatSolver:
         ambient: float = 300.0,
     ) -> HeatSolver: ...
     def advance(
-        self, steps: int, dt: float, integrator: str = "forward_euler", subcycle: bool = False
+        self,
+        steps: int,
+        dt: float,
+        integrator: str = "forward_euler",
+        subcycle: bool = False,
+        threads: int | None = None,
     ) -> int: ...
     def stability(self) -> dict[str, Any]: ...
     def temperature(self) -> npt.NDArray[np.float64]: ...

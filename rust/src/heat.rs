@@ -26,6 +26,8 @@ use crate::operators::StencilOptions;
 use crate::rheology::GAS_CONSTANT;
 use crate::spectrum::{self, Spectrum};
 
+mod explicit;
+
 /// Stefan-Boltzmann constant, W/(m^2 K^4).
 pub const STEFAN_BOLTZMANN: f64 = 5.670_374_419e-8;
 
@@ -96,6 +98,15 @@ pub struct HeatSolver {
     emissivity: Vec<f64>,
     ambient: f64,
     lap: Vec<f64>,
+    /// 1 / (rho c_p) per particle, m^3 K / J
+    inv_cap: Vec<f64>,
+    /// largest |j - i| in the stencil pattern (decides the two-step kernel)
+    bandwidth: usize,
+    /// scratch: the next temperatures (fused steps) and the two-step halos
+    t_next: Vec<f64>,
+    halo: Vec<f64>,
+    /// scratch: SSP-RK3's stage temperatures and conversions
+    stages: [Vec<f64>; 4],
     /// scratch: dT/dt and da/dt of the current stage
     rate_t: Vec<f64>,
     rate_a: Vec<f64>,
@@ -198,8 +209,15 @@ impl HeatSolver {
         let measure = (0..n)
             .map(|i| ops.volumes[i] * if axi { setup.points[2 * i] } else { 1.0 })
             .collect();
+        let inv_cap = (0..n).map(|i| 1.0 / (rho[i] * cp[i])).collect();
+        let bandwidth = explicit::bandwidth(ops.neighbours.offsets(), ops.neighbours.indices());
         Ok(Self {
             measure,
+            inv_cap,
+            bandwidth,
+            t_next: Vec::new(),
+            halo: Vec::new(),
+            stages: Default::default(),
             lap: vec![0.0; n],
             rate_t: vec![0.0; n],
             rate_a: vec![0.0; n],
@@ -328,67 +346,56 @@ impl HeatSolver {
                 q -= sink;
                 lost += sink * self.measure[i];
             }
-            dtemp[i] = q / (self.rho[i] * self.cp[i]);
+            dtemp[i] = q * self.inv_cap[i];
         }
         (released, lost)
     }
 
     fn check_finite(&self) -> Result<()> {
-        if let Some((i, &v)) = self
-            .t
-            .iter()
-            .enumerate()
-            .find(|(_, v)| !(v.is_finite() && **v > 0.0))
-        {
-            return Err(CoreError::Numerical {
-                step: self.steps,
-                time: self.time,
-                particle: i,
-                field: "temperature".into(),
-                value: v,
-            });
+        match self.t.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+            Some(i) => Err(self.numerical(i)),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// One step of `dt` seconds with the given integrator.
     pub fn step_with(&mut self, integrator: Integrator, dt: f64) -> Result<()> {
+        if integrator == Integrator::ForwardEuler {
+            return self.fused_step(dt);
+        }
         let n = self.t.len();
-        // scratch kept between steps: no allocation per step (but SSP-RK3's stages)
+        // scratch kept between steps: no allocation per explicit step
         let mut lap = std::mem::take(&mut self.lap);
         let mut k1 = std::mem::take(&mut self.rate_t);
         let mut a1 = std::mem::take(&mut self.rate_a);
         let mut outcome = Ok(());
         match integrator {
-            Integrator::ForwardEuler => {
-                let (rel, lost) =
-                    self.rates(&self.t, &self.a, dt, true, &mut lap, &mut k1, &mut a1);
-                for i in 0..n {
-                    self.t[i] += dt * k1[i];
-                    self.a[i] = (self.a[i] + dt * a1[i]).min(1.0);
-                }
-                self.released += rel * dt;
-                self.lost += lost * dt;
-            }
+            Integrator::ForwardEuler => unreachable!("forward Euler takes the fused step"),
             Integrator::SspRk3 => {
                 // Shu-Osher: u1 = u + dt L(u); u2 = 3/4 u + 1/4 (u1 + dt L(u1));
-                // u3 = 1/3 u + 2/3 (u2 + dt L(u2))
-                let (t0, a0) = (self.t.clone(), self.a.clone());
-                let (r1, l1) = self.rates(&t0, &a0, dt, true, &mut lap, &mut k1, &mut a1);
-                let t1: Vec<f64> = (0..n).map(|i| t0[i] + dt * k1[i]).collect();
-                let ac1: Vec<f64> = (0..n).map(|i| (a0[i] + dt * a1[i]).min(1.0)).collect();
-                let (r2, l2) = self.rates(&t1, &ac1, dt, true, &mut lap, &mut k1, &mut a1);
-                let t2: Vec<f64> = (0..n)
-                    .map(|i| 0.75 * t0[i] + 0.25 * (t1[i] + dt * k1[i]))
-                    .collect();
-                let ac2: Vec<f64> = (0..n)
-                    .map(|i| (0.75 * a0[i] + 0.25 * (ac1[i] + dt * a1[i])).min(1.0))
-                    .collect();
-                let (r3, l3) = self.rates(&t2, &ac2, dt, true, &mut lap, &mut k1, &mut a1);
-                for i in 0..n {
-                    self.t[i] = t0[i] / 3.0 + 2.0 / 3.0 * (t2[i] + dt * k1[i]);
-                    self.a[i] = (a0[i] / 3.0 + 2.0 / 3.0 * (ac2[i] + dt * a1[i])).min(1.0);
+                // u3 = 1/3 u + 2/3 (u2 + dt L(u2)); stages in kept scratch
+                let mut st = std::mem::take(&mut self.stages);
+                for v in st.iter_mut() {
+                    v.resize(n, 0.0);
                 }
+                let [t1, ac1, t2, ac2] = &mut st;
+                let (t0, a0) = (&self.t, &self.a);
+                let (r1, l1) = self.rates(t0, a0, dt, true, &mut lap, &mut k1, &mut a1);
+                for i in 0..n {
+                    t1[i] = t0[i] + dt * k1[i];
+                    ac1[i] = (a0[i] + dt * a1[i]).min(1.0);
+                }
+                let (r2, l2) = self.rates(t1, ac1, dt, true, &mut lap, &mut k1, &mut a1);
+                for i in 0..n {
+                    t2[i] = 0.75 * t0[i] + 0.25 * (t1[i] + dt * k1[i]);
+                    ac2[i] = (0.75 * a0[i] + 0.25 * (ac1[i] + dt * a1[i])).min(1.0);
+                }
+                let (r3, l3) = self.rates(t2, ac2, dt, true, &mut lap, &mut k1, &mut a1);
+                for i in 0..n {
+                    self.t[i] = self.t[i] / 3.0 + 2.0 / 3.0 * (t2[i] + dt * k1[i]);
+                    self.a[i] = (self.a[i] / 3.0 + 2.0 / 3.0 * (ac2[i] + dt * a1[i])).min(1.0);
+                }
+                self.stages = st;
                 self.released += dt * (r1 + r2 + 4.0 * r3) / 6.0;
                 self.lost += dt * (l1 + l2 + 4.0 * l3) / 6.0;
             }

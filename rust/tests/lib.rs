@@ -2,6 +2,7 @@
 
 mod common;
 mod convergence;
+mod fused;
 mod heat;
 mod kernel;
 mod neighbours;

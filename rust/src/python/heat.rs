@@ -144,7 +144,9 @@ impl HeatSolver {
     /// stability is checked first (UnstableOperatorError). An explicit `dt`
     /// above the stable limit is refused with the limit in the message, unless
     /// `subcycle`, which splits each step into stable substeps (returned).
-    #[pyo3(signature = (steps, dt, integrator="forward_euler", subcycle=false))]
+    /// `threads`: the number of threads (None: all cores); results are
+    /// bit-for-bit the same for any number.
+    #[pyo3(signature = (steps, dt, integrator="forward_euler", subcycle=false, threads=None))]
     fn advance(
         &self,
         py: Python<'_>,
@@ -152,7 +154,9 @@ impl HeatSolver {
         dt: f64,
         integrator: &str,
         subcycle: bool,
+        threads: Option<usize>,
     ) -> PyResult<u64> {
+        let pool = super::operators::thread_pool(threads).map_err(|e| core_err(py, e))?;
         if !(dt.is_finite() && dt > 0.0) {
             return Err(core_err(
                 py,
@@ -183,13 +187,12 @@ impl HeatSolver {
         }
         let mut guard = self.inner.lock().map_err(|_| poisoned(py))?;
         let solver: &mut Core = &mut guard;
-        detached(py, None, move || {
-            let h = dt / sub as f64;
-            for _ in 0..steps {
-                for _ in 0..sub {
-                    solver.step_with(integ, h)?;
-                }
-            }
+        detached(py, pool.as_deref(), move || {
+            // every step has the same length: one fused run of steps * sub
+            let total = steps.checked_mul(sub).ok_or_else(|| {
+                CoreError::input("steps", format!("{steps} steps of {sub} substeps overflow"))
+            })?;
+            solver.advance(integ, dt / sub as f64, total)?;
             Ok(sub)
         })
     }
