@@ -19,6 +19,7 @@ from shsph.materials import Material, ViscosityLaw
 from shsph.operators import Operators
 from shsph.run import Result, run
 from shsph.scene import Particle, Pellet, PrescribedTemperature, Scene, Spin
+from shsph.sweep import sweep
 
 __all__ = [
     "IllConditionedError",
@@ -39,4 +40,5 @@ __all__ = [
     "cases",
     "materials",
     "run",
+    "sweep",
 ]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 
@@ -37,6 +39,14 @@ def _parser() -> argparse.ArgumentParser:
     runp.add_argument("--out", type=Path, required=True, help="output directory")
     runp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
+    swp = sub.add_parser("sweep", help="a parameter study: a case and a [grid] of values, every combination")
+    swp.add_argument("sweep", type=Path, help="SWEEP.toml: a case (schema in README.md) and a [grid] table")
+    swp.add_argument("--out", type=Path, required=True, help="output directory (hive layout; resumes)")
+    swp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler (tcp://host:8786) to run on")
+    swp.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    swp.add_argument("--no-figures", action="store_true", help="skip sweep.png")
+    swp.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     demo = sub.add_parser("demo", help="the MSPH operators on the built-in jittered-lattice case")
     demo.add_argument("--out", type=Path, help="also write demo.csv into this directory")
 
@@ -55,6 +65,11 @@ def _parser() -> argparse.ArgumentParser:
     spd.add_argument("--out", type=Path, required=True, help="write speed.csv and paper.csv here")
     spd.add_argument("--sizes", default="1e3,1e4,1e5,1e6", help="particle counts (add 1e7 for the largest)")
     spd.add_argument("--repeats", type=int, default=3)
+    bsw = which.add_parser("sweep", help="a sweep of short paper scenes on local workers against a loop")
+    bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
+    bsw.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    bsw.add_argument("--repeats", type=int, default=1)
+    bsw.add_argument("--out", type=Path, help="write sweep.csv into this directory")
     acc = which.add_parser("accuracy", help="error against exact solutions beside wall time")
     acc.add_argument("--out", type=Path, required=True, help="write accuracy.csv and accuracy.png here")
     acc.add_argument("--resolutions", default="10,20,40,80", help="cells per unit length")
@@ -93,11 +108,62 @@ def _run_scene(args: argparse.Namespace) -> None:
         print(f"  {path}")
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    import warnings
+
+    from shsph.sweep import load_sweep, sweep
+
+    scene, grid = load_sweep(args.sweep)
+    runs = 1
+    for values in grid.values():
+        runs *= len(values)
+    print(f"sweep: {runs} runs over {', '.join(grid)}")
+    client: Any = None
+    if args.scheduler is not None:
+        try:
+            distributed: Any = importlib.import_module("dask.distributed")
+        except ImportError:
+            print("shsph: error: --scheduler needs dask: pip install 'shsph[dask]'", file=sys.stderr)
+            return 2
+        client = distributed.Client(args.scheduler)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            frame = sweep(
+                scene, grid, out=args.out, client=client, workers=args.workers, progress=not args.no_progress
+            )
+    finally:
+        if client is not None:
+            client.close()
+    interrupted = any("sweep interrupted" in str(w.message) for w in caught)
+    status = frame["status"].value_counts().sort("status")
+    print(", ".join(f"{n} {s}" for s, n in status.iter_rows()))
+    for run, error in frame.filter(pl.col("status") == "failed").select("run", "error").iter_rows():
+        print(f"  run {run} failed: {error}")
+    print(f"wrote {args.out}/**/history.parquet, {args.out / 'summary.csv'}, {args.out / 'summary.arrow'}")
+    if not args.no_figures and frame["status"].eq("ok").any():
+        try:
+            import matplotlib.pyplot as plt
+
+            from shsph import plot
+
+            plt.close(plot.sweep(frame, args.out / "sweep.png"))
+            print(f"wrote {args.out / 'sweep.png'}")
+        except ImportError:
+            print("matplotlib is not installed (pip install 'shsph[plot]'): no figures")
+    if interrupted:
+        print("interrupted: run the same command again to finish the sweep", file=sys.stderr)
+        return 130
+    return 1 if frame["status"].eq("failed").any() else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command in ("paper", "run"):
             _run_scene(args)
+        elif args.command == "sweep":
+            return _sweep(args)
         elif args.command == "demo":
             from shsph.demo import operators_demo
 
@@ -124,6 +190,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"PySPH comparison skipped: {reason}")
                 else:
                     print("PySPH is importable, but its comparison case is not implemented yet")
+            elif args.suite == "sweep":
+                from shsph.sweep import overhead_benchmark
+
+                frame = overhead_benchmark(runs=args.runs, workers=args.workers, repeats=args.repeats)
+                _show(frame)
+                if args.out is not None:
+                    print(f"wrote {bench.write(frame, args.out, 'sweep')}")
             elif args.suite == "accuracy":
                 res = [int(r) for r in args.resolutions.split(",")]
                 frame = bench.accuracy(resolutions=res)

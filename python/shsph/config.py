@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +35,20 @@ def _line(text: str, key: str | None) -> str:
     return "line ?"
 
 
-def scene_from_toml(text: str, source: str = "<string>", base_dir: Path | None = None) -> Scene:
-    """Parse a TOML document into a validated :class:`Scene`."""
+def scene_from_toml(
+    text: str, source: str = "<string>", base_dir: Path | None = None, *, ignore: Collection[str] = ()
+) -> Scene:
+    """Parse a TOML document into a validated :class:`Scene`.
+
+    ``ignore``: top-level keys that belong to someone else (``shsph sweep``'s
+    ``grid`` table) and are skipped.
+    """
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{source}: malformed TOML: {exc}", source) from exc
+    for key in ignore:
+        doc.pop(key, None)
     case = doc.pop("case", "centrifugal_thermite")
     if case not in CASES:
         raise InputError(

@@ -2,7 +2,7 @@
 
 Each function takes a history frame (``Result.history``) and an optional
 Axes, and returns the Axes. :func:`write_figures` writes the five paper
-figures as PNG.
+figures as PNG. :func:`sweep` draws a parameter study (``shsph.sweep``'s frame).
 """
 
 from __future__ import annotations
@@ -14,11 +14,13 @@ import polars as pl
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
     from shsph.run import Result
 
 __all__ = [
     "displacement",
+    "sweep",
     "velocity",
     "velocity_gradient",
     "viscosity",
@@ -144,3 +146,59 @@ def write_figures(result: Result, directory: Path) -> list[str]:
         fig.savefig(directory / name, dpi=110)
         plt.close(fig)
     return list(figures)
+
+
+MARKERS = {"iron": "o", "alumina": "s"}
+LINES = {"iron": "-", "alumina": "--"}
+
+
+def _label(value: object) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def sweep(frame: pl.DataFrame, path: str | Path | None = None) -> Figure:
+    """A parameter study (the frame of :func:`shsph.sweep`): infiltration depth
+    and arrest time against particle diameter, one line per material and per
+    combination of the other swept fields (temperature, spin, ...); colour is
+    the combination, marker and dash the material. Failed and unfinished runs
+    are left out. Writes a PNG to ``path`` if given; returns the Figure.
+    """
+    from shsph.sweep import tidy
+
+    plt = _pyplot()
+    long = tidy(frame.filter(pl.col("status") == "ok"))
+    head = frame.columns[: frame.columns.index("status")]
+    # the swept fields that label a line (size and material are on the axes and markers)
+    others = [c for c in head if c not in ("run", "param_diameter", "param_size_code", "param_material")]
+    lines = long.select(*others, "material").unique().sort(pl.all()).rows(named=True) if long.height else []
+    combos = sorted({tuple(line[c] for c in others) for line in lines})
+    cmap = plt.get_cmap("viridis" if len(combos) > 10 else "tab10")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11.0, 4.2), layout="constrained")
+    for line in lines:
+        d = (
+            long.filter(*[pl.col(c) == v for c, v in line.items()])
+            .group_by("diameter")
+            .agg(pl.col("infiltration_depth", "arrest_time").mean())
+            .sort("diameter")
+        )
+        n = combos.index(tuple(line[c] for c in others))
+        material = str(line["material"])
+        style = {
+            "marker": MARKERS.get(material, "^"),
+            "linestyle": LINES.get(material, ":"),
+            "color": cmap(n / max(1, len(combos) - 1)) if len(combos) > 10 else cmap(n),
+            "label": ", ".join(
+                [material, *(f"{c.removeprefix('param_')} = {_label(line[c])}" for c in others)]
+            ),
+        }
+        left.plot(1e6 * d["diameter"], 1e3 * d["infiltration_depth"], **style)
+        right.plot(1e6 * d["diameter"], d["arrest_time"], **style)
+    for ax, what in ((left, "infiltration depth (mm)"), (right, "arrest time (s)")):
+        ax.set_xlabel("particle diameter (um)")
+        ax.set_ylabel(what)
+        ax.set_title(f"{what.split(' (')[0].capitalize()} against particle size")
+    if 0 < len(lines) <= 16:
+        right.legend(fontsize="x-small", loc="best")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig  # type: ignore[no-any-return]
