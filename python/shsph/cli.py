@@ -69,6 +69,7 @@ def _parser() -> argparse.ArgumentParser:
     bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
     bsw.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     bsw.add_argument("--repeats", type=int, default=1)
+    bsw.add_argument("--dt", type=float, default=5e-6, help="forward-Euler step, s (default 5e-6: 6e5 steps)")
     bsw.add_argument("--out", type=Path, help="write sweep.csv into this directory")
     acc = which.add_parser("accuracy", help="error against exact solutions beside wall time")
     acc.add_argument("--out", type=Path, required=True, help="write accuracy.csv and accuracy.png here")
@@ -193,7 +194,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             elif args.suite == "sweep":
                 from shsph.sweep import overhead_benchmark
 
-                frame = overhead_benchmark(runs=args.runs, workers=args.workers, repeats=args.repeats)
+                frame = overhead_benchmark(
+                    runs=args.runs, workers=args.workers, repeats=args.repeats, dt=args.dt
+                )
                 _show(frame)
                 if args.out is not None:
                     print(f"wrote {bench.write(frame, args.out, 'sweep')}")

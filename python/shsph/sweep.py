@@ -757,32 +757,46 @@ def load_sweep(path: str | Path) -> tuple[Scene, dict[str, list[Any]]]:
     return scene, grid
 
 
-def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1) -> pl.DataFrame:
+def _children_cpu() -> float:
+    import resource
+
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
+def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6) -> pl.DataFrame:
     """Sweep ``runs`` short paper scenes on ``workers`` local processes against
     running them one after another (``shsph.run`` in a loop, no files).
 
     The scene: the paper's (29 particles, 3 s) with forward Euler at
-    dt = 10 us (3e5 steps), outputs every 10 ms; the grid sweeps g_level.
+    ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
+    every 10 ms; the grid sweeps g_level.
     Columns: sequential_s, parallel_s (pool start, writing histories and
     statuses included), speedup, solve_mean_s, overhead_ms (per run,
     ``(parallel_s * workers - sum of the sequential solves) / runs``: all
     the time the workers spent beyond solving, pool start included),
-    worker_overhead_ms (in the worker: task time minus solve, mean).
-    One row per repeat.
+    worker_overhead_ms (in the worker: task time minus solve, mean), and
+    the CPU time of both (parent and the reaped workers: pool start,
+    imports, writing, scheduling): sequential_cpu_s, parallel_cpu_s,
+    cpu_overhead_ms per run, a figure that other load on the machine does
+    not inflate. One row per repeat.
     """
-    base = centrifugal_thermite(dt=1e-5, output_interval=1e-2)
+    base = centrifugal_thermite(dt=dt, output_interval=1e-2)
     grid = {"g_level": [200.0 + 2.5 * k for k in range(runs)]}
     rows = []
     for _ in range(repeats):
         scenes = [r.scene for r in expand(base, grid)]
         solves = []
+        c0 = time.process_time()
         t0 = time.perf_counter()
         for s in scenes:
             t1 = time.perf_counter()
             run(s, progress=False)
             solves.append(time.perf_counter() - t1)
         sequential = time.perf_counter() - t0
+        sequential_cpu = time.process_time() - c0
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
+            c0, k0 = time.process_time(), _children_cpu()
             t0 = time.perf_counter()
             pool = local_pool(workers)
             try:
@@ -790,6 +804,7 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1) -> pl
             finally:
                 pool.shutdown(wait=True)
             parallel = time.perf_counter() - t0
+            parallel_cpu = time.process_time() - c0 + _children_cpu() - k0
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
         inside = [s["task_time"] - s["solve_time"] for s in st]
@@ -803,6 +818,9 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1) -> pl
                 "solve_mean_s": sum(solves) / runs,
                 "overhead_ms": 1e3 * (parallel * workers - sum(solves)) / runs,
                 "worker_overhead_ms": 1e3 * sum(inside) / len(inside),
+                "sequential_cpu_s": sequential_cpu,
+                "parallel_cpu_s": parallel_cpu,
+                "cpu_overhead_ms": 1e3 * (parallel_cpu - sequential_cpu) / runs,
             }
         )
     return pl.DataFrame(rows)
