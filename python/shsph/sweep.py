@@ -235,7 +235,12 @@ def _canonical(obj: Any) -> Any:
     if isinstance(obj, Mapping):
         return {str(k): _canonical(obj[k]) for k in sorted(obj, key=str)}
     if isinstance(obj, np.ndarray):
-        return {"__ndarray__": obj.dtype.str, "shape": list(obj.shape), "data": _canonical(obj.tolist())}
+        # the exact bits, little-endian, hashed (as fast as the array is long, and platform-independent)
+        a = np.ascontiguousarray(obj, dtype=obj.dtype.newbyteorder("<"))
+        if a.dtype.kind == "f":
+            a = a + 0.0  # -0.0 and 0.0 are the same value
+        digest = hashlib.sha256(a.tobytes()).hexdigest()
+        return {"__ndarray__": a.dtype.str, "shape": list(a.shape), "sha256": digest}
     if isinstance(obj, list | tuple):
         return [_canonical(v) for v in obj]
     if isinstance(obj, bool | np.bool_) or obj is None or isinstance(obj, str):
@@ -249,9 +254,10 @@ def _canonical(obj: Any) -> Any:
 def scene_key(scene: Scene) -> str:
     """SHA-256 (hex) of the scene's canonical JSON: equal scenes, equal keys.
 
-    Floats are written exactly (``repr``), mappings sorted, arrays with their
-    dtype and shape; fields excluded from dataclass equality (notes, sources)
-    are left out, and so is the shsph version.
+    Floats are written exactly (``repr``), mappings sorted, arrays as their
+    dtype, shape and the SHA-256 of their little-endian bytes; fields
+    excluded from dataclass equality (notes, sources) are left out, and so
+    is the shsph version.
     """
     doc = {"schema": KEY_SCHEMA, "scene": _canonical(scene)}
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
@@ -401,9 +407,11 @@ def _record(key: str, params: Mapping[str, float | str], status: str, error: str
     return {"key": key, "params": dict(params), "status": status, "error": error, "groups": []}
 
 
-def _worker_init() -> None:
+def _worker_init(threads: int) -> None:
     # Ctrl-C is the parent's to handle: it cancels what is left and keeps what finished
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the cores shared out between the workers (results are the same for any thread count)
+    os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -567,10 +575,15 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
 
 def local_pool(workers: int | None = None) -> cf.ProcessPoolExecutor:
     """The default executor: ``workers`` (default one per core) spawned
-    processes that leave Ctrl-C to the parent."""
-    n = workers if workers is not None else (os.cpu_count() or 1)
+    processes that leave Ctrl-C to the parent, each with its share of the
+    cores for the solver's threads (``RAYON_NUM_THREADS``, unless set)."""
+    cores = os.cpu_count() or 1
+    n = max(1, workers if workers is not None else cores)
     return cf.ProcessPoolExecutor(
-        max_workers=max(1, n), mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init
+        max_workers=n,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(max(1, cores // n),),
     )
 
 
