@@ -4,9 +4,11 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["HeatSolver", "Operators", "Simulation", "__version__"]
+__all__ = ["HeatSolver", "Operators", "Simulation", "__version__", "stream_sum"]
 
 __version__: str
+
+def stream_sum(data: npt.NDArray[np.float64], threads: int | None = None) -> float: ...
 
 @final
 class Operators:

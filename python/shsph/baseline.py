@@ -20,8 +20,10 @@ __all__ = ["msph_laplacian", "step"]
 E4 = float(np.exp(-4.0))
 
 
-def msph_laplacian(points: npt.NDArray[np.float64], h: float) -> Any:
-    """The planar MSPH Laplacian as a SciPy CSR matrix (volumes 1 / sum W)."""
+def msph_laplacian(points: npt.NDArray[np.float64], h: float, geometry: str = "planar") -> Any:
+    """The MSPH Laplacian as a SciPy CSR matrix (volumes 1 / sum W): planar
+    ``f_xx + f_yy``, or axisymmetric (x = r, y = z) ``f_rr + f_r / r + f_zz``,
+    ``2 f_rr + f_zz`` on the axis (r <= 1e-9 h), as the core compiles it."""
     import scipy.sparse as sp  # type: ignore[import-untyped]
     from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 
@@ -43,12 +45,23 @@ def msph_laplacian(points: npt.NDArray[np.float64], h: float) -> Any:
     phi = np.stack([np.ones_like(sx), sx, sy, 0.5 * sx * sx, 0.5 * sy * sy, sx * sy], axis=1)
     b = np.zeros((n, 6, 6))
     np.add.at(b, rows, psi[:, :, None] * phi[:, None, :])
-    rhs = np.zeros((n, 6, 2))
+    rhs = np.zeros((n, 6, 3))
     rhs[:, 3, 0] = 1.0
     rhs[:, 4, 1] = 1.0
-    # rows xx and yy of B^-1: solve B^T y = e_xx, e_yy
+    rhs[:, 1, 2] = 1.0
+    # rows xx, yy and x of B^-1: solve B^T y = e_xx, e_yy, e_x
     y = np.linalg.solve(np.transpose(b, (0, 2, 1)), rhs)
     c_lap = (y[:, :, 0] + y[:, :, 1]) / h**2
+    if geometry == "axisymmetric":
+        r = points[:, 0]
+        axis = r <= 1e-9 * h
+        c_lap = np.where(
+            axis[:, None],
+            c_lap + y[:, :, 0] / h**2,
+            c_lap + y[:, :, 2] / (h * np.where(axis, 1.0, r))[:, None],
+        )
+    elif geometry != "planar":
+        raise ValueError(f"geometry: {geometry!r} is not 'planar' or 'axisymmetric'")
     w = np.einsum("pk,pk->p", psi, c_lap[rows])
     return sp.csr_matrix((w, (rows, cols)), shape=(n, n))
 

@@ -24,7 +24,6 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -261,68 +260,10 @@ def speed(
     steps: int = 20,
     baseline_max: int = 100_000,
 ) -> pl.DataFrame:
-    """The fixed-case speed harness (``shsph bench speed``): 2D lattices
-    (h = 1.2 dx), N over decades, median of ``repeats``, for shsph (MSPH
-    stencil build; explicit step = Laplacian apply) on each thread count, and
-    the NumPy/SciPy baseline of :mod:`shsph.baseline` (single-threaded; its
-    build up to ``baseline_max`` particles, its step on the same stencil).
-    One row per (N, code, threads)."""
-    rows: list[dict[str, Any]] = []
-    for n_target in sizes:
-        rows += _speed_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max)
-    return pl.DataFrame(rows)
+    """The N-over-decades part of ``shsph bench speed``: see :func:`shsph.speed.scaling`."""
+    from shsph import speed as harness
 
-
-def _speed_case(
-    side: int, threads: Sequence[int], repeats: int, steps: int, baseline_max: int
-) -> list[dict[str, Any]]:
-    import scipy.sparse as sp
-
-    from shsph import baseline
-
-    flat, dx = lattice(side)
-    pts = flat.reshape(-1, 2)
-    n = side * side
-    h = np.array([1.2 * dx])
-    f = np.sin(3.0 * pts[:, 0]) * np.cos(2.0 * pts[:, 1])
-    rows = []
-    ops = None
-    for t in threads:
-        build = functools.partial(
-            _core.Operators, flat, 2, h, derivatives=False, threads=t, laplacian_form="msph"
-        )
-        b = _median_time(build, repeats)
-        ops = build()
-        a = _median_time(functools.partial(ops.laplacian_repeat, f, steps), repeats) / steps
-        rows.append(
-            {
-                "n": n, "code": "shsph", "threads": t, "neighbours_mean": ops.nnz / n,
-                "build_particles_per_s": n / b, "step_updates_per_s": n / a,
-                "interactions_per_s": ops.nnz / a,
-            }
-        )  # fmt: skip
-    if n <= baseline_max:
-        b = _median_time(functools.partial(baseline.msph_laplacian, pts, 1.2 * dx), repeats)
-        lap = baseline.msph_laplacian(pts, 1.2 * dx)
-    else:
-        assert ops is not None
-        b = float("nan")
-        indptr, indices, data = ops.laplacian_csr()
-        lap = sp.csr_matrix((data, indices.astype(np.int32), indptr.astype(np.int64)), shape=(n, n))
-
-    def scipy_steps() -> None:
-        for _ in range(steps):
-            baseline.step(lap, f, 1e-9)
-
-    a = _median_time(scipy_steps, repeats) / steps
-    rows.append(
-        {
-            "n": n, "code": "numpy_scipy", "threads": 1, "neighbours_mean": lap.nnz / n,
-            "build_particles_per_s": n / b, "step_updates_per_s": n / a,
-            "interactions_per_s": lap.nnz / a,
-        }
-    )  # fmt: skip
-    return rows
+    return harness.scaling(sizes, threads, repeats, steps, baseline_max)
 
 
 def paper_timing(repeats: int = 3) -> pl.DataFrame:
@@ -337,12 +278,3 @@ def paper_timing(repeats: int = 3) -> pl.DataFrame:
         wall = _median_time(functools.partial(run, scene, progress=False), repeats)
         rows.append({"integrator": integ, "dt": dt, "steps": scene.steps, "wall_time": wall})
     return pl.DataFrame(rows)
-
-
-def pysph_available() -> str | None:
-    """None when PySPH imports, else the reason (the harness goes on without it)."""
-    try:
-        import pysph  # type: ignore[import-not-found]  # noqa: F401
-    except Exception as exc:  # any failure to import is reported, not raised
-        return f"{type(exc).__name__}: {exc}"
-    return None

@@ -62,9 +62,17 @@ def _parser() -> argparse.ArgumentParser:
     core.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
     core.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is kept")
     spd = which.add_parser("speed", help="N over decades against the NumPy/SciPy baseline, the paper study")
-    spd.add_argument("--out", type=Path, required=True, help="write speed.csv and paper.csv here")
+    spd.add_argument("--out", type=Path, required=True, help="write the CSVs and speed.png here")
     spd.add_argument("--sizes", default="1e3,1e4,1e5,1e6", help="particle counts (add 1e7 for the largest)")
-    spd.add_argument("--repeats", type=int, default=3)
+    spd.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
+    spd.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is kept")
+    spd.add_argument(
+        "--pysph-python", help="interpreter with PySPH (default: $SHSPH_PYSPH_PYTHON, else this one)"
+    )
+    spd.add_argument(
+        "--pysph-resolutions", default="25,50,100", help="PySPH sin-sin resolutions (default 25,50,100)"
+    )
+    spd.add_argument("--skip", default="", help="comma-separated parts to skip: bessel,pysph,paper")
     bsw = which.add_parser("sweep", help="a sweep of short paper scenes on local workers against a loop")
     bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
     bsw.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
@@ -107,6 +115,48 @@ def _run_scene(args: argparse.Namespace) -> None:
     print(f"{d['steps']} steps of {d['dt']:g} s in {d['wall_time']:.2f} s; wrote:")
     for path in written:
         print(f"  {path}")
+
+
+def _speed(args: argparse.Namespace) -> None:
+    """``shsph bench speed``: every part of the harness, CSVs, the plot and the targets."""
+    from shsph import bench, speed
+
+    skip = {s for s in args.skip.split(",") if s}
+    sizes = [int(float(s)) for s in args.sizes.split(",")]
+    threads = [int(t) for t in args.threads.split(",")]
+    bandwidth = {t: speed.read_bandwidth(t) for t in threads}
+    print("read bandwidth: " + ", ".join(f"{b / 1e9:.1f} GB/s on {t}" for t, b in bandwidth.items()))
+    scale = speed.scaling(sizes=sizes, threads=threads, repeats=args.repeats)
+    _show(scale)
+    print(f"wrote {bench.write(scale, args.out, 'speed')}")
+    bessel = pysph = paper = None
+    bessel_runs = pysph_runs = None
+    if "bessel" not in skip:
+        bessel_runs, bessel = speed.bessel_race()
+        _show(bessel)
+        print(f"wrote {bench.write(bessel_runs, args.out, 'bessel_race')}")
+        print(f"wrote {bench.write(bessel, args.out, 'bessel_summary')}")
+    if "pysph" not in skip:
+        res = [int(r) for r in args.pysph_resolutions.split(",")]
+        pysph_runs, pysph = speed.pysph_race(res, threads, python=args.pysph_python)
+        if pysph.height:
+            _show(pysph)
+            print(f"wrote {bench.write(pysph_runs, args.out, 'pysph_race')}")
+            print(f"wrote {bench.write(pysph, args.out, 'pysph_summary')}")
+        else:
+            print("PySPH comparison skipped (see the reason above)")
+    if "paper" not in skip:
+        paper = bench.paper_timing(repeats=args.repeats)
+        _show(paper)
+        print(f"wrote {bench.write(paper, args.out, 'paper')}")
+    goals = speed.targets(scale, bandwidth, bessel, pysph, paper)
+    _show(goals)
+    print(f"wrote {bench.write(goals, args.out, 'targets')}")
+    try:
+        speed.plot(scale, bessel_runs, pysph_runs, args.out / "speed.png")
+        print(f"wrote {args.out / 'speed.png'}")
+    except ImportError as exc:
+        print(exc)
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -179,18 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(f"machine: {bench.machine()}")
             if args.suite == "speed":
-                sizes = [int(float(s)) for s in args.sizes.split(",")]
-                frame = bench.speed(sizes=sizes, repeats=args.repeats)
-                _show(frame)
-                print(f"wrote {bench.write(frame, args.out, 'speed')}")
-                paper = bench.paper_timing(repeats=args.repeats)
-                _show(paper)
-                print(f"wrote {bench.write(paper, args.out, 'paper')}")
-                reason = bench.pysph_available()
-                if reason is not None:
-                    print(f"PySPH comparison skipped: {reason}")
-                else:
-                    print("PySPH is importable, but its comparison case is not implemented yet")
+                _speed(args)
             elif args.suite == "sweep":
                 from shsph.sweep import overhead_benchmark
 

@@ -151,6 +151,7 @@ pub struct Neighbourhood<'a, const D: usize> {
 /// `w^m_j = sum_k inv[m][k] psi_k(s_j) Vt_j` is in physical units), and
 /// leaves `psi_k(s_j) Vt_j` for every neighbour in `scratch`. On failure returns
 /// why, with the condition number (infinite when singular or short).
+#[inline(always)]
 pub fn solve<const D: usize, const M: usize>(
     kernel: &Kernel,
     nb: &Neighbourhood<'_, D>,

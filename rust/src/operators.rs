@@ -272,55 +272,23 @@ impl Stencils {
             .zip(residual.par_chunks_mut(CHUNK))
             .enumerate()
             .map(|(c, (((w_out, l_out), (cond_out, order_out)), res_out))| {
-                let mut scratch: Vec<[f64; M]> = Vec::new();
-                let mut wbuf: Vec<f64> = Vec::new();
-                let first = c * CHUNK;
-                for (k, i) in (first..(first + CHUNK).min(n)).enumerate() {
-                    let nb = Neighbourhood {
-                        xi: cloud.points[i],
-                        h: cloud.h[i],
-                        points: &cloud.points,
-                        neighbours: nbrs.of(i),
-                        volumes: &volumes,
+                let chunk = Chunk {
+                    first: c * CHUNK,
+                    n,
+                    cloud,
+                    kernel,
+                    nbrs: &nbrs,
+                    volumes: &volumes,
+                    options: &options,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if wide_registers() {
+                    // SAFETY: the CPU has AVX2 (checked just above)
+                    return unsafe {
+                        chunk.solve_avx2::<M>(w_out, l_out, cond_out, order_out, res_out)
                     };
-                    let count = nb.neighbours.len();
-                    let row = nbrs.offsets()[i] - nbrs.offsets()[first];
-                    let w_i = if options.derivatives {
-                        &mut w_out[row * M..(row + count) * M]
-                    } else {
-                        wbuf.clear();
-                        wbuf.resize(count * M, 0.0);
-                        &mut wbuf[..]
-                    };
-                    let positive = options.laplacian_form == LaplacianForm::Positive;
-                    let l_i: &mut [f64] = if options.laplacian {
-                        &mut l_out[row..row + count]
-                    } else {
-                        &mut []
-                    };
-                    if options.derivatives || (options.laplacian && !positive) {
-                        let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
-                        let (c_i, o_i) = solve_particle::<D, M>(
-                            kernel,
-                            &nb,
-                            &options,
-                            i,
-                            w_i,
-                            msph_lap,
-                            &mut scratch,
-                        )?;
-                        cond_out[k] = c_i;
-                        order_out[k] = o_i;
-                    } else {
-                        cond_out[k] = f64::NAN;
-                        order_out[k] = options.order as u8;
-                    }
-                    if options.laplacian && positive {
-                        res_out[k] =
-                            positive::laplacian_weights::<D>(kernel, i, &nb, options.geometry, l_i);
-                    }
                 }
-                Ok(())
+                chunk.solve::<M>(w_out, l_out, cond_out, order_out, res_out)
             })
             .collect();
         // the first failure in particle order, whatever the thread count
@@ -419,11 +387,121 @@ impl Stencils {
     }
 }
 
+/// True when the build may use its AVX2 code path: the CPU has AVX2 and the
+/// environment variable `SHSPH_PORTABLE` is unset (set it to force the
+/// portable path, e.g. to check that both give the same bits).
+#[cfg(target_arch = "x86_64")]
+fn wide_registers() -> bool {
+    static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *WIDE.get_or_init(|| {
+        std::is_x86_feature_detected!("avx2") && std::env::var_os("SHSPH_PORTABLE").is_none()
+    })
+}
+
+/// One parallel work item of the build: particles `first..first + CHUNK`.
+struct Chunk<'a, const D: usize> {
+    first: usize,
+    n: usize,
+    cloud: &'a Cloud<D>,
+    kernel: &'a Kernel,
+    nbrs: &'a NeighbourList,
+    volumes: &'a [f64],
+    options: &'a StencilOptions,
+}
+
+impl<const D: usize> Chunk<'_, D> {
+    /// The chunk compiled for AVX2: the same arithmetic in wider registers
+    /// (Rust never fuses or reorders floating-point operations, so the bits
+    /// are those of the portable build).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn solve_avx2<const M: usize>(
+        &self,
+        w_out: &mut [f64],
+        l_out: &mut [f64],
+        cond_out: &mut [f64],
+        order_out: &mut [u8],
+        res_out: &mut [f64],
+    ) -> Result<()>
+    where
+        Const<M>: DimMin<Const<M>, Output = Const<M>>,
+    {
+        self.solve::<M>(w_out, l_out, cond_out, order_out, res_out)
+    }
+
+    /// Solve every particle of the chunk and write its stencils and diagnostics.
+    #[inline(always)]
+    fn solve<const M: usize>(
+        &self,
+        w_out: &mut [f64],
+        l_out: &mut [f64],
+        cond_out: &mut [f64],
+        order_out: &mut [u8],
+        res_out: &mut [f64],
+    ) -> Result<()>
+    where
+        Const<M>: DimMin<Const<M>, Output = Const<M>>,
+    {
+        let (cloud, kernel, nbrs, volumes, options) =
+            (self.cloud, self.kernel, self.nbrs, self.volumes, self.options);
+        let (first, n) = (self.first, self.n);
+        let mut scratch: Vec<[f64; M]> = Vec::new();
+        let mut wbuf: Vec<f64> = Vec::new();
+        for (k, i) in (first..(first + CHUNK).min(n)).enumerate() {
+            let nb = Neighbourhood {
+                xi: cloud.points[i],
+                h: cloud.h[i],
+                points: &cloud.points,
+                neighbours: nbrs.of(i),
+                volumes: &volumes,
+            };
+            let count = nb.neighbours.len();
+            let row = nbrs.offsets()[i] - nbrs.offsets()[first];
+            let w_i = if options.derivatives {
+                &mut w_out[row * M..(row + count) * M]
+            } else {
+                wbuf.clear();
+                wbuf.resize(count * M, 0.0);
+                &mut wbuf[..]
+            };
+            let positive = options.laplacian_form == LaplacianForm::Positive;
+            let l_i: &mut [f64] = if options.laplacian {
+                &mut l_out[row..row + count]
+            } else {
+                &mut []
+            };
+            if options.derivatives || (options.laplacian && !positive) {
+                let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
+                let (c_i, o_i) = solve_particle::<D, M>(
+                    kernel,
+                    &nb,
+                    &options,
+                    i,
+                    w_i,
+                    msph_lap,
+                    &mut scratch,
+                )?;
+                cond_out[k] = c_i;
+                order_out[k] = o_i;
+            } else {
+                cond_out[k] = f64::NAN;
+                order_out[k] = options.order as u8;
+            }
+            if options.laplacian && positive {
+                res_out[k] =
+                    positive::laplacian_weights::<D>(kernel, i, &nb, options.geometry, l_i);
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Solve particle i at the requested order, falling back when allowed, and
 /// write its derivative weights (`M` per neighbour; only when
 /// `options.derivatives`, else `w` is scratch) and its Laplacian weights (when
 /// `options.laplacian`). Returns (condition number of the requested order, order used).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn solve_particle<const D: usize, const M: usize>(
     kernel: &Kernel,
     nb: &Neighbourhood<'_, D>,

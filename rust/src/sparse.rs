@@ -99,3 +99,23 @@ pub fn split_by<'a, T>(data: &'a mut [T], bounds: &[usize], stride: usize) -> Ve
     }
     pieces
 }
+
+/// Sum of `data` read once in parallel blocks (combined in block order): the
+/// benchmarks time it to measure the machine's memory read bandwidth, the
+/// roofline of a stencil apply.
+pub fn stream_sum(data: &[f64]) -> f64 {
+    data.par_chunks(1 << 16)
+        .map(|c| {
+            let mut acc = [0.0f64; 8];
+            let mut it = c.chunks_exact(8);
+            for b in &mut it {
+                for k in 0..8 {
+                    acc[k] += b[k];
+                }
+            }
+            acc.iter().sum::<f64>() + it.remainder().iter().sum::<f64>()
+        })
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum()
+}

@@ -27,20 +27,35 @@ use crate::rheology::GAS_CONSTANT;
 const ROWS: usize = 4096;
 
 /// One row's Laplacian `sum_j w_ij t_j`, four accumulators combined in a fixed
-/// order (the same arithmetic as [`crate::sparse::apply`]).
+/// order (the same arithmetic as [`crate::sparse::apply`]); `t` holds the
+/// values of rows `base..base + t.len()`.
+///
+/// The caller guarantees every index is in that range: a [`NeighbourList`]
+/// only holds indices below its length, and the two-step halos extend
+/// `bandwidth` rows either side of their block, the largest |j - i| of the
+/// (immutable) pattern, measured when the solver was built.
+///
+/// [`NeighbourList`]: crate::neighbours::NeighbourList
 #[inline(always)]
 fn row(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
+    debug_assert!(idx
+        .iter()
+        .all(|&j| j as usize >= base && (j as usize) < base + t.len()));
+    let at = |j: u32| -> f64 {
+        // SAFETY: base <= j < base + t.len() (see above)
+        unsafe { *t.get_unchecked(j as usize - base) }
+    };
     let mut acc = [0.0f64; 4];
     let mut ic = idx.chunks_exact(4);
     let mut wc = w.chunks_exact(4);
     for (i4, w4) in (&mut ic).zip(&mut wc) {
         for k in 0..4 {
-            acc[k] += w4[k] * t[i4[k] as usize - base];
+            acc[k] += w4[k] * at(i4[k]);
         }
     }
     let mut tail = 0.0;
     for (&j, &wj) in ic.remainder().iter().zip(wc.remainder()) {
-        tail += wj * t[j as usize - base];
+        tail += wj * at(j);
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }

@@ -1,0 +1,403 @@
+"""The fixed-case speed harness, ``shsph bench speed --out DIR`` (a command,
+never a test). Every figure is the median of ``repeats`` runs on this
+machine, and every comparison is made in the same run on the same particles:
+
+* :func:`scaling`: 2D lattices (h = 1.2 dx, 21 neighbours), N over decades,
+  1 and 2 threads: the MSPH stencil build (neighbour search, one 6x6 system
+  per particle, the compiled Laplacian; particles/s), the explicit heat step
+  (forward Euler on the MSPH Laplacian with Dirichlet edges, the fused kernel;
+  particle-updates/s and interactions/s), the operator's bytes per particle,
+  and the same build and step in the vectorised NumPy/SciPy baseline of
+  :mod:`shsph.baseline` (single-threaded SciPy CSR step on the very same
+  stencil); the measured memory read bandwidth gives the roofline of a
+  step that streams the stencil once;
+* :func:`bessel_race`: time to an L2 error of 1e-4 on the Bessel case,
+  shsph's methods against the NumPy baseline with forward Euler at its
+  stable step;
+* :func:`pysph_race`: the planar sin-sin problem in PySPH (see
+  :mod:`shsph.peers`) against shsph, at equal resolution and to PySPH's own
+  best error;
+* :func:`shsph.bench.paper_timing`: the paper study.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import polars as pl
+
+from shsph import _core
+
+__all__ = ["bessel_race", "plot", "pysph_race", "read_bandwidth", "scaling", "targets"]
+
+H_RATIO = 1.2
+
+
+def _median(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def read_bandwidth(threads: int, mib: int = 1024, repeats: int = 5) -> float:
+    """Memory read bandwidth (bytes/s) of one parallel pass over ``mib`` MiB on ``threads`` threads."""
+    data = np.ones(mib * (1 << 20) // 8)
+    _core.stream_sum(data, threads)
+    return data.nbytes / _median(lambda: _core.stream_sum(data, threads), repeats)
+
+
+def _lattice(side: int) -> tuple[npt.NDArray[np.float64], float, npt.NDArray[np.bool_]]:
+    """side^2 points on the unit square (flat, row-major), the spacing, and the edge particles."""
+    from shsph.bench import lattice
+
+    flat, dx = lattice(side)
+    pts = flat.reshape(-1, 2)
+    edge = 0.5 * dx
+    fixed = (pts[:, 0] < edge) | (pts[:, 0] > 1 - edge) | (pts[:, 1] < edge) | (pts[:, 1] > 1 - edge)
+    return flat, dx, fixed
+
+
+def scaling(
+    sizes: Sequence[int] = (1_000, 10_000, 100_000, 1_000_000),
+    threads: Sequence[int] = (1, 2),
+    repeats: int = 3,
+    steps: int = 20,
+    baseline_max: int = 100_000,
+) -> pl.DataFrame:
+    """One row per (N, code, threads): build and step throughput, memory.
+
+    The NumPy baseline builds its own stencil up to ``baseline_max``
+    particles; above that its step runs on shsph's stencil (the same matrix).
+    Runs with N >= 5e6 take one repeat."""
+    rows: list[dict[str, Any]] = []
+    for n_target in sizes:
+        rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max)
+    return pl.DataFrame(rows)
+
+
+def _scale_case(
+    side: int, threads: Sequence[int], repeats: int, steps: int, baseline_max: int
+) -> list[dict[str, Any]]:
+    import scipy.sparse as sp  # type: ignore[import-untyped]
+
+    from shsph import baseline
+
+    flat, dx, fixed = _lattice(side)
+    n = side * side
+    reps = 1 if n >= 5_000_000 else repeats
+    h = np.array([H_RATIO * dx])
+    one = np.ones(1)
+    t0 = 1.0 + np.sin(np.pi * flat[0::2]) * np.sin(np.pi * flat[1::2])
+    solver = _core.HeatSolver(
+        flat, 2, h, one, one, one, t0, np.zeros(1), laplacian="msph", fixed=fixed.tolist()
+    )
+    dt = 0.5 * solver.stability()["stable_dt_explicit"]
+    solver.advance(2, dt)  # warm: the stability check runs once
+    rows = []
+    ops = None
+    for t in threads:
+        build = functools.partial(
+            _core.Operators, flat, 2, h, derivatives=False, threads=t, laplacian_form="msph"
+        )
+        b = _median(build, reps)
+        ops = build()
+        a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps) / steps
+        rows.append(
+            {
+                "n": n, "code": "shsph", "threads": t, "neighbours_mean": ops.nnz / n,
+                "build_particles_per_s": n / b, "step_updates_per_s": n / a,
+                "interactions_per_s": ops.nnz / a, "bytes_per_particle": ops.memory_bytes / n,
+            }
+        )  # fmt: skip
+    assert ops is not None
+    indptr, indices, data = ops.laplacian_csr()
+    mat = sp.csr_matrix((data, indices.astype(np.int32), indptr.astype(np.int64)), shape=(n, n))
+    del ops, solver
+    if n <= baseline_max:
+        pts = flat.reshape(-1, 2)
+        b = _median(functools.partial(baseline.msph_laplacian, pts, H_RATIO * dx), reps)
+        lap = baseline.msph_laplacian(pts, H_RATIO * dx)
+        if abs(lap - mat).max() > 1e-8 * abs(mat).max():
+            raise RuntimeError("the NumPy baseline and shsph disagree on the same stencil")
+    else:
+        b, lap = float("nan"), mat
+    free = sp.diags((~fixed).astype(np.float64)) @ lap  # Dirichlet rows do not change
+
+    def scipy_steps() -> None:
+        t = t0.copy()
+        for _ in range(steps):
+            t = baseline.step(free, t, dt)
+
+    a = _median(scipy_steps, reps) / steps
+    rows.append(
+        {
+            "n": n, "code": "numpy_scipy", "threads": 1, "neighbours_mean": lap.nnz / n,
+            "build_particles_per_s": n / b, "step_updates_per_s": n / a,
+            "interactions_per_s": lap.nnz / a,
+            "bytes_per_particle": (lap.data.nbytes + lap.indices.nbytes + lap.indptr.nbytes) / n,
+        }
+    )  # fmt: skip
+    return rows
+
+
+def _baseline_decay(n: int, t_end: float) -> dict[str, Any]:
+    """The NumPy/SciPy baseline on the Bessel case at resolution n, forward
+    Euler at 0.9 of its stable step.
+
+    The MSPH Laplacian has growing modes on this case (its axis column) at
+    every resolution, so no forward-Euler step is stable with it: the
+    baseline therefore steps the stable operator shsph uses (the default
+    M-matrix Laplacian, the very same CSR matrix) with SciPy, at the step
+    from that operator's spectrum (the most favourable step for it), and is
+    charged the NumPy MSPH assembly on the same particles as its build (the
+    M-matrix assembly, an NNLS per particle, has no vectorised NumPy form;
+    the MSPH one is cheaper, which favours the baseline)."""
+    import scipy.sparse as sp
+
+    from shsph import baseline, validation
+    from shsph.heat import lattice
+
+    dx = 1.0 / n
+    pts = lattice(0.0, 1.0, 0.0, 1.0, dx)
+    x, y = pts[:, 0], pts[:, 1]
+    edge = 0.5 * dx
+    shape = validation._j0(validation.J01 * x) * np.sin(np.pi * y)
+    rate = validation.J01**2 + np.pi**2
+    fixed = (x > 1 - edge) | (y < edge) | (y > 1 - edge)
+    flat = np.ascontiguousarray(pts.ravel())
+    h = np.array([H_RATIO * dx])
+    one = np.ones(1)
+    probe = _core.HeatSolver(
+        flat, 2, h, one, one, one, one, np.zeros(1), geometry="axisymmetric", fixed=fixed.tolist()
+    )
+    stable = probe.stability()["stable_dt_explicit"]
+    ops = _core.Operators(flat, 2, h, derivatives=False, geometry="axisymmetric", laplacian_form="default")
+    indptr, indices, data = ops.laplacian_csr()
+    matrix = sp.csr_matrix(
+        (data, indices.astype(np.int32), indptr.astype(np.int64)), shape=(len(ops), len(ops))
+    )
+    t0 = time.perf_counter()
+    baseline.msph_laplacian(pts, H_RATIO * dx, "axisymmetric")  # the build it is charged
+    build = time.perf_counter() - t0
+    lap = sp.diags((~fixed).astype(np.float64)) @ matrix
+    steps = math.ceil(t_end / (0.9 * stable))
+    dt = t_end / steps
+    temp = np.where(fixed, 0.0, shape) + 1.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        temp = baseline.step(lap, temp, dt)
+    wall = build + time.perf_counter() - t0
+    exact = 1.0 + np.where(fixed, 0.0, shape) * math.exp(-rate * t_end)
+    err = (temp - exact)[~fixed]
+    return {
+        "case": "bessel", "laplacian": "default", "integrator": "forward_euler", "resolution": n, "dx": dx,
+        "dt": dt, "steps": steps, "error_l2": float(np.sqrt(np.mean(err**2))),
+        "error_max": float(np.abs(err).max()), "wall_time": wall, "build_time": build,
+    }  # fmt: skip
+
+
+def _failed(code: str, lap: str, integ: str, n: int, exc: Exception) -> pl.DataFrame:
+    return pl.DataFrame(
+        {
+            "case": ["bessel"], "laplacian": [lap], "integrator": [integ], "resolution": [n],
+            "dx": [1.0 / n], "code": [code], "status": [f"{type(exc).__name__}: {str(exc)[:100]}"],
+        }
+    )  # fmt: skip
+
+
+def bessel_race(
+    resolutions: Sequence[int] = (10, 20, 40, 80, 160), target: float = 1e-4, t_end: float = 0.05
+) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """(runs, summary): the Bessel case in shsph (default Laplacian with
+    Crank-Nicolson and forward Euler; MSPH with forward Euler, which fails:
+    growing modes) and in the NumPy/SciPy baseline (forward Euler at its stable
+    step, see :func:`_baseline_decay`); the summary has each method's time to
+    reach ``target`` and its ratio to the baseline's."""
+    from shsph import validation
+    from shsph.bench import time_to_error
+    from shsph.errors import ShsphError
+
+    rows = []
+    for n in resolutions:
+        for lap, integ in (
+            ("default", "crank_nicolson"),
+            ("default", "forward_euler"),
+            ("msph", "forward_euler"),
+        ):
+            try:
+                f = validation.bessel((n,), laplacian=lap, integrator=integ, t_end=t_end)
+                rows.append(f.with_columns(code=pl.lit("shsph"), status=pl.lit("ok")))
+            except ShsphError as exc:  # an MSPH operator with a growing mode: no stable step
+                rows.append(_failed("shsph", lap, integ, n, exc))
+        try:
+            rows.append(
+                pl.DataFrame([_baseline_decay(n, t_end)]).with_columns(
+                    code=pl.lit("numpy_scipy"), status=pl.lit("ok")
+                )
+            )
+        except ShsphError as exc:
+            rows.append(_failed("numpy_scipy", "default", "forward_euler", n, exc))
+    runs = pl.concat(rows, how="diagonal_relaxed")
+    summary = pl.concat(
+        [
+            time_to_error(runs.filter(pl.col("code") == code).drop("code"), target).with_columns(
+                code=pl.lit(code)
+            )
+            for code in ("shsph", "numpy_scipy")
+        ]
+    )
+    ref = summary.filter(pl.col("code") == "numpy_scipy")["time_to_target"][0]
+    return runs, summary.with_columns(speedup_vs_baseline=ref / pl.col("time_to_target"), target=target)
+
+
+def pysph_race(
+    pysph_resolutions: Sequence[int] = (25, 50, 100),
+    threads: Sequence[int] = (1, 2),
+    shsph_resolutions: Sequence[int] = (10, 20, 25, 40, 50, 100),
+    python: str | None = None,
+) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """(runs, summary) on the planar sin-sin problem: PySPH (standard SPH
+    conduction, forward Euler; :mod:`shsph.peers`) and shsph (its best method,
+    the default Laplacian with Crank-Nicolson; and the same Brookshaw operator
+    with forward Euler as PySPH). The summary gives shsph's time to reach
+    PySPH's own best error (its largest run) against PySPH's time for that
+    run, and the per-update speed of the same forward-Euler Brookshaw step at
+    equal resolution. Empty frames when PySPH is unavailable."""
+    from shsph import peers, validation
+    from shsph.bench import time_to_error
+
+    py = peers.pysph_sin_sin(tuple(pysph_resolutions), tuple(threads), python=python)
+    ok = py.filter(pl.col("error_l2").is_not_null())
+    if ok.is_empty():
+        return py, pl.DataFrame()
+    rows = []
+    for lap, integ in (("default", "crank_nicolson"), ("brookshaw", "forward_euler")):
+        f = validation.sin_sin(tuple(shsph_resolutions), laplacian=lap, integrator=integ)
+        rows.append(f.with_columns(code=pl.lit("shsph"), threads=pl.lit(2)))
+    mine = pl.concat(rows, how="diagonal_relaxed")
+    runs = pl.concat(
+        [
+            mine,
+            ok.select(
+                "code", "resolution", "threads", "dt", "steps", "wall_time", "error_l2",
+                laplacian=pl.lit("brookshaw"), integrator=pl.lit("forward_euler"), case=pl.lit("sin_sin"),
+                dx=1.0 / pl.col("resolution"),
+            ),
+        ],
+        how="diagonal_relaxed",
+    )  # fmt: skip
+    largest = ok.filter(pl.col("resolution") == ok["resolution"].max()).sort("wall_time")
+    best_error, pysph_wall = float(largest["error_l2"][0]), float(largest["wall_time"][0])
+    reach = time_to_error(mine.drop("code", "threads").with_columns(status=pl.lit("ok")), best_error)
+    summary = reach.with_columns(
+        target=best_error,
+        pysph_time=pysph_wall,
+        pysph_threads=int(largest["threads"][0]),
+        speedup_vs_pysph=pysph_wall / pl.col("time_to_target"),
+    )
+    return runs, summary
+
+
+def targets(
+    scale: pl.DataFrame,
+    bandwidth: dict[int, float],
+    bessel: pl.DataFrame | None,
+    pysph: pl.DataFrame | None,
+    paper: pl.DataFrame | None,
+) -> pl.DataFrame:
+    """Issue 5's targets beside the figures measured in this run."""
+    rows: list[dict[str, Any]] = []
+
+    def add(name: str, measured: float | None, goal: float, ratio_to: str = "") -> None:
+        met = measured is not None and not math.isnan(measured) and measured >= goal
+        rows.append({"target": name, "measured": measured, "goal": goal, "met": met, "note": ratio_to})
+
+    big = int(scale["n"].max())  # type: ignore[arg-type]
+    at = scale.filter(pl.col("n") == big)
+
+    def pick(code: str, threads: int, col: str) -> float:
+        v = at.filter(pl.col("code") == code, pl.col("threads") == threads)[col]
+        return float(v[0]) if len(v) else float("nan")
+
+    build2, build1 = pick("shsph", 2, "build_particles_per_s"), pick("shsph", 1, "build_particles_per_s")
+    step2 = pick("shsph", 2, "step_updates_per_s")
+    scipy_step = pick("numpy_scipy", 1, "step_updates_per_s")
+    base_build = scale.filter(pl.col("code") == "numpy_scipy", pl.col("build_particles_per_s").is_not_nan())
+    add(f"build particles/s, 2 threads, N={big}", build2, 3e6)
+    if base_build.height:
+        nb = int(base_build["n"].max())  # type: ignore[arg-type]
+        mine = scale.filter(pl.col("code") == "shsph", pl.col("threads") == 2, pl.col("n") == nb)
+        ratio = float(mine["build_particles_per_s"][0]) / float(
+            base_build.filter(pl.col("n") == nb)["build_particles_per_s"][0]
+        )
+        add(f"build speed-up vs NumPy (N={nb})", ratio, 60.0)
+    add(f"2-thread build speed-up, N={big}", build2 / build1, 1.8)
+    add(f"explicit step updates/s, 2 threads, N={big}", step2, 8e7)
+    add(f"step speed-up vs SciPy CSR, N={big}", step2 / scipy_step, 2.0)
+    bpu = float(at.filter(pl.col("code") == "shsph")["bytes_per_particle"][0])
+    roof = bandwidth.get(2, float("nan")) / bpu
+    add(
+        "step / memory roofline (>= 1/1.5)", step2 / roof, 1 / 1.5,
+        f"roofline {roof:.3g} updates/s = {bandwidth.get(2, float('nan')) / 1e9:.1f} GB/s / {bpu:.0f} B",
+    )  # fmt: skip
+    add(f"operator bytes/particle <= 600 (N={big}; measured value is 600 / bytes)", 600 / bpu, 1.0)
+    if bessel is not None and bessel.height:
+        best = bessel.filter(pl.col("code") == "shsph")["speedup_vs_baseline"].max()
+        add("Bessel time to 1e-4: speed-up vs NumPy forward Euler", best, 100.0)  # type: ignore[arg-type]
+    if pysph is not None and pysph.height:
+        add("sin-sin time to PySPH's best error: speed-up", pysph["speedup_vs_pysph"].max(), 100.0)  # type: ignore[arg-type]
+    if paper is not None and paper.height:
+        fe = float(paper.filter(pl.col("integrator") == "forward_euler")["wall_time"][0])
+        ex = float(paper.filter(pl.col("integrator") == "exponential")["wall_time"][0])
+        add("paper study at 1 us forward Euler: 1 s / wall", 1.0 / fe, 1.0, f"{fe:.3f} s")
+        add("paper study, best integrator: 50 ms / wall", 0.05 / ex, 1.0, f"{ex * 1e3:.1f} ms")
+    return pl.DataFrame(rows)
+
+
+def plot(scale: pl.DataFrame, bessel: pl.DataFrame | None, pysph: pl.DataFrame | None, path: Path) -> None:
+    """speed.png: step and build throughput against N; error against wall
+    time on the Bessel case (vs the NumPy baseline) and the sin-sin case (vs PySPH)."""
+    from shsph.plot import _pyplot
+
+    plt = _pyplot()
+    panels = 2 + (bessel is not None and bessel.height > 0) + (pysph is not None and pysph.height > 0)
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 4.2), layout="constrained")
+    for ax, col, title in (
+        (axes[0], "step_updates_per_s", "explicit heat step"),
+        (axes[1], "build_particles_per_s", "MSPH stencil build"),
+    ):
+        for (code, t), g in scale.group_by("code", "threads", maintain_order=True):
+            g = g.filter(pl.col(col).is_not_nan()).sort("n")
+            ax.loglog(g["n"], g[col], "o-", label=f"{code}, {t} thread{'s' if t > 1 else ''}")
+        ax.set_xlabel("particles N")
+        ax.set_ylabel("particle-updates/s" if "step" in col else "particles/s")
+        ax.set_title(title)
+        ax.legend(fontsize="small")
+    k = 2
+    for frame, title in ((bessel, "Bessel (axisymmetric)"), (pysph, "sin-sin (planar)")):
+        if frame is None or frame.height == 0:
+            continue
+        ax = axes[k]
+        k += 1
+        for (code, lap, integ, t), g in frame.group_by(
+            "code", "laplacian", "integrator", pl.col("threads").fill_null(1), maintain_order=True
+        ):
+            g = g.sort("wall_time")
+            ax.loglog(g["wall_time"], g["error_l2"], "o-", ms=3, label=f"{code}: {lap} / {integ} ({t}t)")
+        ax.set_xlabel("wall time (s)")
+        ax.set_ylabel("L2 error")
+        ax.set_title(title)
+        ax.legend(fontsize="x-small")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
