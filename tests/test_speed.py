@@ -1,0 +1,64 @@
+"""The speed harness's pieces on tiny cases (the harness itself is a command,
+``shsph bench speed``; nothing here is timed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+from shsph import _core, speed, validation
+
+scipy = pytest.importorskip("scipy")
+
+
+def test_baseline_bessel_matches_shsph_forward_euler() -> None:
+    # the baseline steps the same matrix at the same step: the same error
+    base = speed._baseline_decay(10, 0.05)
+    mine = validation.bessel((10,), laplacian="default", integrator="forward_euler")
+    assert base["steps"] == mine["steps"][0]
+    assert base["error_l2"] == pytest.approx(mine["error_l2"][0], rel=1e-9)
+
+
+def test_fused_step_matches_scipy_on_the_same_matrix() -> None:
+    flat, dx, fixed = speed._lattice(40)
+    h, one = np.array([1.2 * dx]), np.ones(1)
+    t0 = 1.0 + np.sin(np.pi * flat[0::2]) * np.sin(np.pi * flat[1::2])
+    solver = _core.HeatSolver(
+        flat, 2, h, one, one, one, t0, np.zeros(1), laplacian="msph", fixed=fixed.tolist()
+    )
+    dt = 0.5 * solver.stability()["stable_dt_explicit"]
+    ops = _core.Operators(flat, 2, h, derivatives=False, laplacian_form="msph")
+    indptr, indices, data = ops.laplacian_csr()
+    n = len(ops)
+    mat = scipy.sparse.diags((~fixed).astype(float)) @ scipy.sparse.csr_matrix(
+        (data, indices.astype(np.int32), indptr.astype(np.int64)), shape=(n, n)
+    )
+    t = t0.copy()
+    for _ in range(7):
+        t = t + dt * (mat @ t)
+    solver.advance(7, dt)
+    assert np.max(np.abs(solver.temperature() - t)) < 1e-12
+    assert not np.array_equal(t, t0)
+
+
+def test_scaling_and_targets_on_a_tiny_case() -> None:
+    frame = speed.scaling(sizes=(400,), threads=(1, 2), repeats=1, steps=2)
+    assert frame["code"].to_list() == ["shsph", "shsph", "numpy_scipy"]
+    for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
+        assert (frame[col] > 0).all(), col
+    goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
+    assert goals.height == 7
+    assert goals["measured"].is_finite().all()
+    assert set(goals.columns) == {"target", "measured", "goal", "met", "note"}
+
+
+def test_read_bandwidth_is_positive_and_stream_sum_is_exact() -> None:
+    data = np.arange(1 << 18, dtype=np.float64)
+    assert _core.stream_sum(data, 2) == float(data.sum())
+    assert speed.read_bandwidth(1, mib=8, repeats=1) > 0
+
+
+def test_pysph_race_without_pysph_is_empty() -> None:
+    runs, summary = speed.pysph_race((10,), (1,), python="/nonexistent/python")
+    assert summary.height == 0
+    assert isinstance(runs, pl.DataFrame)
