@@ -1,4 +1,5 @@
-"""Benchmarks (commands, never tests): ``shsph bench core``.
+"""Benchmarks (commands, never tests): ``shsph bench core`` and ``accuracy``
+(``shsph bench speed`` is :mod:`shsph.speed`).
 
 Times the MSPH core on 2D lattices with h = 1.2 dx (21 neighbours each,
 itself included) at N over decades, on 1 and 2 threads:
@@ -251,19 +252,6 @@ def plot_accuracy(frame: pl.DataFrame, path: Path) -> None:
         ax.legend(fontsize="x-small")
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def speed(
-    sizes: Sequence[int] = (1_000, 10_000, 100_000, 1_000_000),
-    threads: Sequence[int] = (1, 2),
-    repeats: int = 3,
-    steps: int = 20,
-    baseline_max: int = 100_000,
-) -> pl.DataFrame:
-    """The N-over-decades part of ``shsph bench speed``: see :func:`shsph.speed.scaling`."""
-    from shsph import speed as harness
-
-    return harness.scaling(sizes, threads, repeats, steps, baseline_max)
 
 
 def paper_timing(repeats: int = 3) -> pl.DataFrame:
