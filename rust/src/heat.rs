@@ -370,7 +370,8 @@ impl HeatSolver {
         let mut a1 = std::mem::take(&mut self.rate_a);
         let mut outcome = Ok(());
         match integrator {
-            Integrator::ForwardEuler => unreachable!("forward Euler takes the fused step"),
+            // returned above: forward Euler takes the fused step
+            Integrator::ForwardEuler => {}
             Integrator::SspRk3 => {
                 // Shu-Osher: u1 = u + dt L(u); u2 = 3/4 u + 1/4 (u1 + dt L(u1));
                 // u3 = 1/3 u + 2/3 (u2 + dt L(u2)); stages in kept scratch
