@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 import os
 import shutil
+import struct
 import sys
 import tempfile
 import time
@@ -23,7 +27,9 @@ from shsph.scene import PrescribedTemperature, Scene
 
 __all__ = ["Result", "run"]
 
-CHUNKS = 200  # progress updates (and Ctrl-C checks) per run
+CHUNKS = 200  # progress updates per run (at most)
+CHUNK_SECONDS = 0.05  # and at most this long between Ctrl-C checks
+CHECKPOINT_FORMAT = 1
 
 
 @dataclass
@@ -51,7 +57,9 @@ class Result:
         a frame of neighbours, condition_number and order_used per particle.
     partial : bool
         True when the run was interrupted (Ctrl-C); the history ends at the
-        last completed output.
+        last completed output. :meth:`write` marks the files too: a
+        ``partial`` column in summary.csv and ``shsph.partial`` in the
+        key-value metadata of history.parquet.
     """
 
     scene: Scene
@@ -70,9 +78,16 @@ class Result:
         out.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".shsph-", dir=out))
         written = []
+        from shsph import __version__
+
+        meta = {
+            "shsph.partial": "true" if self.partial else "false",
+            "shsph.steps": str(self.diagnostics.get("steps", "")),
+            "shsph.version": __version__,
+        }
         try:
-            self.history.write_parquet(tmp / "history.parquet")
-            self.summary.write_csv(tmp / "summary.csv")
+            self.history.write_parquet(tmp / "history.parquet", metadata=meta)
+            self.summary.with_columns(partial=pl.lit(self.partial)).write_csv(tmp / "summary.csv")
             names = ["history.parquet", "summary.csv"]
             if figures:
                 from shsph import plot
@@ -149,18 +164,60 @@ class _Progress:
             print(file=sys.stderr)
 
 
-def run(scene: Scene, progress: bool | None = None) -> Result:
+def run(
+    scene: Scene,
+    progress: bool | None = None,
+    *,
+    checkpoint: str | os.PathLike[str] | None = None,
+    checkpoint_every: int | float | None = None,
+    resume: bool = False,
+    threads: int | None = None,
+) -> Result:
     """Run a scene; see :class:`Result`.
 
     ``progress=None`` shows a progress bar on a terminal when the run has more
-    than 200,000 steps. Ctrl-C stops the run between chunks (within a few ms)
-    and returns the history so far, marked ``partial`` (with a warning).
+    than 200,000 steps. Ctrl-C stops the run between chunks (each at most
+    ~50 ms of solving) and returns the history up to the last completed
+    output, marked ``partial`` (with a RuntimeWarning).
+
+    Long runs (keyword-only):
+
+    checkpoint : path, optional
+        A checkpoint file (NumPy ``.npz``, no pickles) holding the run's whole
+        state: positions, arrest flags, the stencils' build positions, the
+        heat solver's temperature, conversion and energy counters (solved
+        temperature), and the history so far. It is written atomically
+        (temporary name in the same directory, then ``os.replace``) every
+        ``checkpoint_every``, when the run is interrupted, and when it finishes.
+    checkpoint_every : int or float, optional
+        An ``int``: every that many steps (at exact multiples of it); a
+        ``float``: every that many seconds of wall time. ``None``: only on
+        interrupt and at the end. Needs ``checkpoint``.
+    resume : bool
+        Continue from ``checkpoint`` if the file exists (from step 0 if it
+        does not). The history is bit for bit that of an uninterrupted run.
+        The checkpoint must come from the same scene (a hash of every input of
+        the run, field by field) and the same shsph version: otherwise
+        :class:`shsph.InputError` naming the field that differs.
+    threads : int, optional
+        Worker threads (default: all cores); results are identical for any count.
     """
+    if checkpoint is None:
+        for name, given in (("checkpoint_every", checkpoint_every is not None), ("resume", resume)):
+            if given:
+                raise InputError(f"{name}: needs checkpoint=PATH (where the checkpoint file lives)", name)
+    every_steps, every_seconds = _checkpoint_interval(checkpoint_every)
+    if not isinstance(resume, bool):
+        raise InputError(f"resume: expected True or False, got {resume!r}", "resume")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise InputError(f"threads: expected a positive integer, got {threads!r}", "threads")
     scene.validate()
     plan = _plan(scene)
     t0 = time.perf_counter()
+    heat_problem = None
     if isinstance(scene.temperature, SolvedTemperature):
-        heat = scene.temperature.problem.solver()
+        heat_problem = scene.temperature.problem
+        heat = heat_problem.solver()
         # the stability check before marching (raises UnstableOperatorError)
         stable = heat.stability()["stable_dt_explicit"]
         dt_heat = scene.temperature.heat_dt or 0.9 * stable
@@ -172,20 +229,59 @@ def run(scene: Scene, progress: bool | None = None) -> Result:
         plan["heat"] = heat
         plan["heat_initial_energy"] = heat.state()[2]
         plan["heat_every"] = max(1, int(dt_heat / scene.dt))
-    sim = _core.Simulation(**{k: v for k, v in plan.items() if k != "heat_initial_energy"})
+    path = None if checkpoint is None else Path(checkpoint)
+    fingerprint = _fingerprint(scene, plan)
+    saved = None
+    if path is not None and resume and path.exists():
+        saved = _read_checkpoint(path, fingerprint)
+        if heat_problem is not None:
+            saved_heat = saved["heat"]
+            if not (isinstance(saved_heat, dict) and {"temperature", "conversion"} <= set(saved_heat)):
+                raise InputError(f"checkpoint: {str(path)!r} holds no heat solver state", "checkpoint")
+            # the solver restarts from the saved fields (its operator depends on the cloud only)
+            plan["heat"] = dataclasses.replace(
+                heat_problem, initial=saved_heat["temperature"], conversion=saved_heat["conversion"]
+            ).solver()
+    core_args = {k: v for k, v in plan.items() if k != "heat_initial_energy"}
+    sim = _core.Simulation(**core_args, threads=threads)
+    resumed_from = 0
+    if saved is not None:
+        sim.set_state(saved)
+        resumed_from = sim.step
     steps = sim.steps
-    chunk = max(1, math.ceil(steps / CHUNKS))
+    base_chunk = max(1, math.ceil(steps / CHUNKS))
+    chunk = min(base_chunk, 1000)
     show = progress if progress is not None else (steps > 200_000 and sys.stderr.isatty())
     bar = _Progress(bool(show), steps)
     partial = False
+    last_saved = time.perf_counter()
     try:
-        while not sim.advance(chunk):
+        done = sim.step >= steps
+        while not done:
+            n = chunk
+            if every_steps is not None:
+                n = min(n, every_steps - sim.step % every_steps)
+            tc = time.perf_counter()
+            done = sim.advance(n)
+            spent = time.perf_counter() - tc
+            # keep each chunk short, so that Ctrl-C is answered at once
+            per_step = spent / n
+            chunk = max(1, min(base_chunk, int(CHUNK_SECONDS / per_step) if per_step > 0 else base_chunk))
             bar.update(sim.step, sim.step * scene.dt)
+            if path is not None and not done:
+                due_steps = every_steps is not None and sim.step % every_steps == 0
+                due_time = every_seconds is not None and time.perf_counter() - last_saved >= every_seconds
+                if due_steps or due_time:
+                    _write_checkpoint(path, sim, fingerprint)
+                    last_saved = time.perf_counter()
         bar.update(sim.step, sim.step * scene.dt)
     except KeyboardInterrupt:
         partial = True
     finally:
         bar.close()
+    if path is not None:
+        # at the end, or where Ctrl-C stopped it: resume continues from here
+        _write_checkpoint(path, sim, fingerprint)
     wall = time.perf_counter() - t0
     if partial:
         warnings.warn(
@@ -202,6 +298,8 @@ def run(scene: Scene, progress: bool | None = None) -> Result:
         "wall_time": wall,
         "rebuilds": diag["rebuilds"],
         "partial": partial,
+        "resumed_from_step": resumed_from,
+        "checkpoint": None if path is None else str(path),
         "notes": list(scene.notes),
         "energy": None if heat_state is None else _energy(heat_state, plan),
         "particles": pl.DataFrame(
@@ -214,6 +312,179 @@ def run(scene: Scene, progress: bool | None = None) -> Result:
         ).with_columns(pl.col("condition_number").fill_nan(None)),
     }
     return Result(scene, history, summarise(history), diagnostics, partial)
+
+
+def _checkpoint_interval(every: object) -> tuple[int | None, float | None]:
+    """(steps, seconds) from ``checkpoint_every``; one of them is None."""
+    if every is None:
+        return None, None
+    if isinstance(every, bool) or not isinstance(every, int | float):
+        raise InputError(
+            f"checkpoint_every: expected an int (steps) or a float (seconds), got {every!r}",
+            "checkpoint_every",
+        )
+    if isinstance(every, int):
+        if every < 1:
+            raise InputError(f"checkpoint_every: {every} steps; it must be at least 1", "checkpoint_every")
+        return every, None
+    if not (math.isfinite(every) and every > 0):
+        raise InputError(
+            f"checkpoint_every: {every!r} s; it must be a positive finite number of seconds",
+            "checkpoint_every",
+        )
+    return None, float(every)
+
+
+# what a changed input is called in an error (plan key -> scene field)
+_FIELD_NAMES = {
+    "r": "particles.r", "z": "particles.z", "diameter": "particles.diameter", "h": "particles.h",
+    "material": "particles.material", "group": "particles.size_code",
+    "rho_particle": "materials.rho_particle", "rho_melt": "materials.rho_melt",
+    "solidus": "materials.solidus", "law_form": "materials.viscosity", "law_eta": "materials.viscosity",
+    "law_t_ref": "materials.viscosity", "law_activation": "materials.viscosity",
+    "omega": "spin", "r_stop": "pellet.r_outer", "steps": "t_end", "output_every": "output_interval",
+    "history_time": "temperature.time", "history_temperature": "temperature.temperature",
+    "heat_every": "temperature.heat_dt", "heat_initial_energy": "temperature.problem",
+}  # fmt: skip
+
+
+def _feed(h: Any, v: object) -> None:
+    """Hash a value canonically: floats by their bits, arrays by dtype, shape and bytes."""
+    if isinstance(v, np.ndarray):
+        h.update(f"nd:{v.dtype.str}:{v.shape}:".encode())
+        h.update(np.ascontiguousarray(v).tobytes())
+    elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+        h.update(f"dc:{type(v).__qualname__}:".encode())
+        for f in dataclasses.fields(v):
+            if f.compare:
+                h.update(f.name.encode())
+                _feed(h, getattr(v, f.name))
+    elif isinstance(v, list | tuple):
+        h.update(f"seq:{len(v)}:".encode())
+        for x in v:
+            _feed(h, x)
+    elif isinstance(v, dict):
+        h.update(f"map:{len(v)}:".encode())
+        for k in sorted(v, key=str):
+            _feed(h, str(k))
+            _feed(h, v[k])
+    elif isinstance(v, float):
+        h.update(b"f:" + struct.pack("<d", v))
+    else:
+        h.update(f"{type(v).__name__}:{v!r};".encode())
+
+
+def _digest(v: object) -> str:
+    h = hashlib.sha256()
+    _feed(h, v)
+    return h.hexdigest()[:20]
+
+
+def _fingerprint(scene: Scene, plan: dict[str, Any]) -> dict[str, str]:
+    """A hash per input of the run, keyed by the scene field it comes from."""
+    out: dict[str, str] = {}
+    for key, value in plan.items():
+        if key == "heat":
+            continue
+        name = _FIELD_NAMES.get(key, key)
+        out[name] = _digest([out.get(name, ""), value])
+    out["particles.names"] = _digest([(p.material, p.size_code) for p in scene.particles])
+    out["pellet.r_inner"] = _digest(float(scene.pellet.r_inner))
+    if isinstance(scene.temperature, SolvedTemperature):
+        out["temperature.problem"] = _digest([out.get("temperature.problem", ""), scene.temperature.problem])
+    return out
+
+
+_SCALARS = ("step", "hint", "rebuilds", "temp_dirty")
+_HEAT_SCALARS = ("time", "steps", "released", "lost")
+
+
+def _write_checkpoint(path: Path, sim: _core.Simulation, fingerprint: dict[str, str]) -> None:
+    """The simulation's state to ``path``, atomically (a temporary file, then os.replace)."""
+    from shsph import __version__
+
+    state = sim.get_state()
+    arrays: dict[str, Any] = {}
+    meta: dict[str, Any] = {
+        "format": CHECKPOINT_FORMAT,
+        "version": __version__,
+        "fields": fingerprint,
+        "step": int(state["step"]),
+        "steps": sim.steps,
+    }
+    for key, value in state.items():
+        if key in _SCALARS:
+            arrays[key] = np.asarray(value)
+        elif key == "columns":
+            for k, v in value.items():
+                arrays[f"columns.{k}"] = v
+        elif key == "heat":
+            if value is not None:
+                for k, v in value.items():
+                    arrays[f"heat.{k}"] = np.asarray(v)
+        else:
+            arrays[key] = value
+    meta["heat"] = state["heat"] is not None
+    arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, allow_pickle=False, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _read_checkpoint(path: Path, fingerprint: dict[str, str]) -> dict[str, Any]:
+    """A checkpoint as the state dict ``Simulation.set_state`` takes, after checking it
+    belongs to this scene and this version of shsph."""
+    from shsph import __version__
+
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        meta = json.loads(str(arrays.pop("meta")))
+        if not isinstance(meta, dict):
+            raise ValueError("the metadata is not a JSON object")
+        fields = meta["fields"]
+        version, fmt, has_heat = meta["version"], meta["format"], bool(meta["heat"])
+    except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+        raise InputError(
+            f"checkpoint: cannot read {str(path)!r} as a shsph checkpoint ({exc})", "checkpoint"
+        ) from exc
+    if fmt != CHECKPOINT_FORMAT or version != __version__:
+        raise InputError(
+            f"checkpoint: {str(path)!r} was written by shsph {version} (format {fmt}); this is shsph "
+            f"{__version__} (format {CHECKPOINT_FORMAT}), which cannot continue it bit for bit",
+            "checkpoint",
+        )
+    if not isinstance(fields, dict):
+        raise InputError(f"checkpoint: {str(path)!r} has no scene fingerprint", "checkpoint")
+    for name in sorted(set(fields) | set(fingerprint)):
+        if fields.get(name) != fingerprint.get(name):
+            raise InputError(
+                f"{name}: differs from the scene checkpoint {str(path)!r} was written for; "
+                "resume=False starts the run again",
+                name,
+            )
+    columns: dict[str, Any] = {}
+    heat: dict[str, Any] = {}
+    state: dict[str, Any] = {"columns": columns, "heat": heat if has_heat else None}
+    for key, value in arrays.items():
+        if key in _SCALARS:
+            state[key] = value.item()
+        elif key.startswith("columns."):
+            columns[key.removeprefix("columns.")] = value
+        elif key.startswith("heat."):
+            sub = key.removeprefix("heat.")
+            heat[sub] = value.item() if sub in _HEAT_SCALARS else value
+        else:
+            state[key] = value
+    return state
 
 
 def _energy(state: dict[str, Any], plan: dict[str, Any]) -> dict[str, float]:

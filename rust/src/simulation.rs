@@ -99,6 +99,56 @@ pub struct Columns {
     pub at_boundary: Vec<bool>,
 }
 
+/// The heat solver's part of a [`SimulationState`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeatState {
+    /// time marched, s
+    pub time: f64,
+    /// steps taken
+    pub steps: u64,
+    /// heat released so far, J
+    pub released: f64,
+    /// heat lost so far, J
+    pub lost: f64,
+    /// temperature of the thermal cloud, K (checked, not set, by
+    /// [`Simulation::set_state`]: the solver is built with it as its initial state)
+    pub temperature: Vec<f64>,
+    /// conversion of the thermal cloud (checked like `temperature`)
+    pub conversion: Vec<f64>,
+}
+
+/// Everything about a run in progress that changes as it runs: with the scene
+/// it was built from, enough to continue it bit for bit
+/// ([`Simulation::state`], [`Simulation::set_state`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulationState {
+    pub step: u64,
+    /// the temperature history's last interval (changes rounding at knots)
+    pub hint: u64,
+    pub rebuilds: u64,
+    pub temp_dirty: bool,
+    /// per particle
+    pub r: Vec<f64>,
+    pub arrested: Vec<bool>,
+    pub at_boundary: Vec<bool>,
+    pub temperature: Vec<f64>,
+    pub viscosity: Vec<f64>,
+    pub mobility: Vec<f64>,
+    pub velocity_exact: Vec<f64>,
+    pub velocity: Vec<f64>,
+    pub velocity_gradient: Vec<f64>,
+    /// per material
+    pub viscosity_material: Vec<f64>,
+    /// per particle: the radius its group's stencils were last built at
+    pub r_built: Vec<f64>,
+    /// per particle: the radius the Shepard weights were last built at
+    pub r_interp: Vec<f64>,
+    /// the history so far
+    pub columns: Columns,
+    /// the heat solver's counters (solved temperature only)
+    pub heat: Option<HeatState>,
+}
+
 struct Group {
     members: Vec<usize>,
     stencils: Stencils,
@@ -122,6 +172,8 @@ pub struct Simulation {
     eta: Vec<f64>,
     /// per particle: Shepard weights into the thermal cloud (solved temperature)
     interp: Vec<Vec<(u32, f64)>>,
+    /// the radii `interp` was built at
+    r_interp: Vec<f64>,
     mobility: Vec<f64>,
     exact: Vec<f64>,
     v_msph: Vec<f64>,
@@ -256,6 +308,7 @@ impl Simulation {
             hint: 0,
             temp: vec![f64::NAN; n],
             interp: Vec::new(),
+            r_interp: scene.r.clone(),
             mobility: vec![0.0; n],
             exact: vec![0.0; n],
             v_msph: vec![0.0; n],
@@ -540,6 +593,7 @@ impl Simulation {
         let n = self.r.len();
         self.interp.resize(n, Vec::new());
         self.temp_dirty = true;
+        self.r_interp.clone_from(&self.r);
         for i in 0..n {
             self.interp[i].clear();
             let h = self.scene.h[i];
@@ -566,6 +620,224 @@ impl Simulation {
             for w in self.interp[i].iter_mut() {
                 w.1 /= total;
             }
+        }
+        Ok(())
+    }
+
+    /// The run's state: with the scene, enough to continue bit for bit.
+    pub fn state(&self) -> SimulationState {
+        let mut r_built = self.r.clone();
+        for g in &self.groups {
+            for (&i, &r0) in g.members.iter().zip(&g.r_built) {
+                r_built[i] = r0;
+            }
+        }
+        SimulationState {
+            step: self.step,
+            hint: self.hint as u64,
+            rebuilds: self.rebuilds,
+            temp_dirty: self.temp_dirty,
+            r: self.r.clone(),
+            arrested: self.arrested.clone(),
+            at_boundary: self.at_boundary.clone(),
+            temperature: self.temp.clone(),
+            viscosity: self.eta.clone(),
+            mobility: self.mobility.clone(),
+            velocity_exact: self.exact.clone(),
+            velocity: self.v_msph.clone(),
+            velocity_gradient: self.dv_msph.clone(),
+            viscosity_material: self.eta_material.clone(),
+            r_built,
+            r_interp: self.r_interp.clone(),
+            columns: self.columns.clone(),
+            heat: self.heat().map(|h| HeatState {
+                time: h.time,
+                steps: h.steps,
+                released: h.released,
+                lost: h.lost,
+                temperature: h.temperature().to_vec(),
+                conversion: h.conversion().to_vec(),
+            }),
+        }
+    }
+
+    /// Outputs recorded after `step` steps (t = 0, every `output_every`, the last).
+    fn outputs_at(&self, step: u64) -> u64 {
+        let every = self.scene.output_every;
+        let last = u64::from(step == self.scene.steps && step % every != 0);
+        1 + step / every + last
+    }
+
+    /// Continue from `state` (taken by [`Simulation::state`] from a run of the
+    /// same scene). Everything is checked before anything changes: on an error
+    /// the run is as it was. With a solved temperature the heat solver must
+    /// already hold the state's temperature and conversion (build it with them
+    /// as its initial fields); its counters are set from the state.
+    pub fn set_state(&mut self, state: SimulationState) -> Result<()> {
+        let n = self.r.len();
+        let nm = self.scene.materials.len();
+        let bad =
+            |field: &str, message: String| CoreError::input(format!("state.{field}"), message);
+        if state.step > self.scene.steps {
+            return Err(bad(
+                "step",
+                format!("{} but the run has {} steps", state.step, self.scene.steps),
+            ));
+        }
+        for (name, len, want) in [
+            ("r", state.r.len(), n),
+            ("arrested", state.arrested.len(), n),
+            ("at_boundary", state.at_boundary.len(), n),
+            ("temperature", state.temperature.len(), n),
+            ("viscosity", state.viscosity.len(), n),
+            ("mobility", state.mobility.len(), n),
+            ("velocity_exact", state.velocity_exact.len(), n),
+            ("velocity", state.velocity.len(), n),
+            ("velocity_gradient", state.velocity_gradient.len(), n),
+            ("viscosity_material", state.viscosity_material.len(), nm),
+            ("r_built", state.r_built.len(), n),
+            ("r_interp", state.r_interp.len(), n),
+        ] {
+            if len != want {
+                return Err(bad(name, format!("{len} values, expected {want}")));
+            }
+        }
+        for (name, v) in [
+            ("r", &state.r),
+            ("r_built", &state.r_built),
+            ("r_interp", &state.r_interp),
+        ] {
+            if let Some((i, x)) = v
+                .iter()
+                .enumerate()
+                .find(|(_, x)| !(x.is_finite() && **x >= 0.0))
+            {
+                return Err(bad(
+                    &format!("{name}[{i}]"),
+                    format!("value is {x}; radii must be finite and >= 0"),
+                ));
+            }
+        }
+        let c = &state.columns;
+        let rows = c.time.len();
+        for (name, len) in [
+            ("particle", c.particle.len()),
+            ("r", c.r.len()),
+            ("temperature", c.temperature.len()),
+            ("viscosity", c.viscosity.len()),
+            ("velocity", c.velocity.len()),
+            ("velocity_exact", c.velocity_exact.len()),
+            ("velocity_gradient", c.velocity_gradient.len()),
+            ("arrested", c.arrested.len()),
+            ("at_boundary", c.at_boundary.len()),
+        ] {
+            if len != rows {
+                return Err(bad(
+                    &format!("columns.{name}"),
+                    format!("{len} rows, but columns.time has {rows}"),
+                ));
+            }
+        }
+        let want_rows = self.outputs_at(state.step) as usize * n;
+        if rows != want_rows {
+            return Err(bad(
+                "columns",
+                format!(
+                    "{rows} rows, but {} outputs of {n} particles are recorded by step {}",
+                    want_rows / n,
+                    state.step
+                ),
+            ));
+        }
+        if let Some((k, &p)) = c
+            .particle
+            .iter()
+            .enumerate()
+            .find(|(_, &p)| p as usize >= n)
+        {
+            return Err(bad(
+                &format!("columns.particle[{k}]"),
+                format!("particle {p} of {n}"),
+            ));
+        }
+        match (self.heat(), &state.heat) {
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(bad(
+                    "heat",
+                    "missing: the run solves the temperature".into(),
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(bad(
+                    "heat",
+                    "given, but the run's temperature is prescribed".into(),
+                ));
+            }
+            (Some(h), Some(hs)) => {
+                let same = |a: &[f64], b: &[f64]| {
+                    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+                };
+                for (name, held, saved) in [
+                    ("temperature", h.temperature(), &hs.temperature),
+                    ("conversion", h.conversion(), &hs.conversion),
+                ] {
+                    if !same(held, saved) {
+                        return Err(bad(
+                            &format!("heat.{name}"),
+                            "the heat solver does not hold the state's field: build it with the \
+                             state's temperature and conversion as its initial fields"
+                                .into(),
+                        ));
+                    }
+                }
+                if !(hs.time.is_finite() && hs.time >= 0.0) {
+                    return Err(bad("heat.time", format!("value is {}", hs.time)));
+                }
+            }
+        }
+        // the stencils as they were last built, then the interpolation weights
+        let mut groups = Vec::with_capacity(self.groups.len());
+        for g in &self.groups {
+            groups.push(Self::build_group(
+                &self.scene,
+                &state.r_built,
+                g.members.clone(),
+            )?);
+        }
+        let (old_r_interp, old_dirty) = (self.r_interp.clone(), self.temp_dirty);
+        let r_now = std::mem::replace(&mut self.r, state.r_interp);
+        if let Err(e) = self.update_interpolation() {
+            // put the old weights back (they were built from these radii before)
+            self.r = old_r_interp;
+            let _ = self.update_interpolation();
+            self.r = r_now;
+            self.temp_dirty = old_dirty;
+            return Err(e);
+        }
+        self.groups = groups;
+        self.step = state.step;
+        self.hint = state.hint as usize;
+        self.rebuilds = state.rebuilds;
+        self.temp_dirty = state.temp_dirty;
+        self.r = state.r;
+        self.arrested = state.arrested;
+        self.at_boundary = state.at_boundary;
+        self.temp = state.temperature;
+        self.eta = state.viscosity;
+        self.mobility = state.mobility;
+        self.exact = state.velocity_exact;
+        self.v_msph = state.velocity;
+        self.dv_msph = state.velocity_gradient;
+        self.eta_material = state.viscosity_material;
+        self.columns = state.columns;
+        if let (TemperatureModel::Solved { solver, .. }, Some(hs)) =
+            (&mut self.scene.temperature, state.heat)
+        {
+            solver.time = hs.time;
+            solver.steps = hs.steps;
+            solver.released = hs.released;
+            solver.lost = hs.lost;
         }
         Ok(())
     }

@@ -1,6 +1,6 @@
 //! `shsph._core.Simulation`: wraps [`crate::simulation::Simulation`].
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::prelude::*;
@@ -11,7 +11,10 @@ use crate::error::CoreError;
 use crate::kernel::KernelKind;
 use crate::rheology::ViscosityLaw;
 use crate::settling::PositionIntegrator;
-use crate::simulation::{MaterialSpec, SettlingScene, Simulation as Core, TemperatureModel};
+use crate::simulation::{
+    Columns, HeatState, MaterialSpec, SettlingScene, Simulation as Core, SimulationState,
+    TemperatureModel,
+};
 
 use super::heat::HeatSolver;
 use crate::temperature::History;
@@ -20,6 +23,71 @@ use crate::temperature::History;
 #[pyclass(module = "shsph._core", name = "Simulation", frozen)]
 pub struct Simulation {
     inner: Mutex<Core>,
+    pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+fn thread_pool(threads: Option<usize>) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
+    match threads {
+        None => Ok(None),
+        Some(0) => Err(CoreError::input(
+            "threads",
+            "value is 0; it must be at least 1",
+        )),
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map(|p| Some(Arc::new(p)))
+            .map_err(|e| CoreError::input("threads", format!("cannot start {n} threads: {e}"))),
+    }
+}
+
+/// `d[key]`, converted; a missing key or a wrong type is an InputError
+/// naming `{prefix}{key}` (e.g. `state.columns.time`).
+fn item<'py, T>(
+    py: Python<'py>,
+    d: &Bound<'py, PyDict>,
+    prefix: &str,
+    key: &str,
+    what: &str,
+) -> PyResult<T>
+where
+    T: for<'a> FromPyObject<'a, 'py>,
+{
+    let field = format!("{prefix}{key}");
+    let Some(v) = d.get_item(key)? else {
+        return Err(core_err(py, CoreError::input(field, "missing")));
+    };
+    v.extract::<T>().map_err(|_| {
+        let got = v
+            .get_type()
+            .name()
+            .map(|n| n.to_string())
+            .unwrap_or_else(|_| "?".into());
+        core_err(
+            py,
+            CoreError::input(field, format!("expected {what}, got {got}")),
+        )
+    })
+}
+
+fn f64s<'py>(
+    py: Python<'py>,
+    d: &Bound<'py, PyDict>,
+    prefix: &str,
+    key: &str,
+) -> PyResult<Vec<f64>> {
+    let a: PyReadonlyArray1<'py, f64> = item(py, d, prefix, key, "a 1-D float64 array")?;
+    Ok(a.as_array().to_vec())
+}
+
+fn bools<'py>(
+    py: Python<'py>,
+    d: &Bound<'py, PyDict>,
+    prefix: &str,
+    key: &str,
+) -> PyResult<Vec<bool>> {
+    let a: PyReadonlyArray1<'py, bool> = item(py, d, prefix, key, "a 1-D bool array")?;
+    Ok(a.as_array().to_vec())
 }
 
 fn vec(a: PyReadonlyArray1<'_, f64>) -> Vec<f64> {
@@ -57,7 +125,8 @@ impl Simulation {
     #[pyo3(signature = (r, z, diameter, h, material, group, rho_particle, rho_melt, solidus,
                         law_form, law_eta, law_t_ref, law_activation, omega, gravity, r_stop, dt,
                         steps, output_every, integrator, history_time, history_temperature,
-                        kernel="revised_gaussian", rebuild_fraction=0.05, heat=None, heat_every=1))]
+                        kernel="revised_gaussian", rebuild_fraction=0.05, heat=None, heat_every=1,
+                        threads=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -87,7 +156,9 @@ impl Simulation {
         rebuild_fraction: f64,
         heat: Option<PyRef<'_, HeatSolver>>,
         heat_every: u64,
+        threads: Option<usize>,
     ) -> PyResult<Self> {
+        let pool = thread_pool(threads).map_err(|e| core_err(py, e))?;
         let heat_model = match heat {
             Some(h) => Some(h.snapshot(py)?),
             None => None,
@@ -150,9 +221,10 @@ impl Simulation {
             })
         };
         let scene = build().map_err(|e| core_err(py, e))?;
-        let inner = detached(py, None, move || Core::new(scene))?;
+        let inner = detached(py, pool.as_deref(), move || Core::new(scene))?;
         Ok(Self {
             inner: Mutex::new(inner),
+            pool,
         })
     }
 
@@ -165,7 +237,118 @@ impl Simulation {
             )
         })?;
         let sim: &mut Core = &mut guard;
-        detached(py, None, move || sim.advance(steps))
+        detached(py, self.pool.as_deref(), move || sim.advance(steps))
+    }
+
+    /// The run's full state (copies): with the scene, enough to continue it
+    /// bit for bit through `set_state`. Arrays per particle, per material
+    /// (`viscosity_material`), the history so far (`columns`, a dict), and the
+    /// heat solver's (`heat`, a dict, or None for a prescribed temperature).
+    fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let st = self
+            .inner
+            .lock()
+            .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?
+            .state();
+        let d = PyDict::new(py);
+        d.set_item("step", st.step)?;
+        d.set_item("hint", st.hint)?;
+        d.set_item("rebuilds", st.rebuilds)?;
+        d.set_item("temp_dirty", st.temp_dirty)?;
+        for (key, v) in [
+            ("r", st.r),
+            ("temperature", st.temperature),
+            ("viscosity", st.viscosity),
+            ("mobility", st.mobility),
+            ("velocity_exact", st.velocity_exact),
+            ("velocity", st.velocity),
+            ("velocity_gradient", st.velocity_gradient),
+            ("viscosity_material", st.viscosity_material),
+            ("r_built", st.r_built),
+            ("r_interp", st.r_interp),
+        ] {
+            d.set_item(key, v.into_pyarray(py))?;
+        }
+        d.set_item("arrested", st.arrested.into_pyarray(py))?;
+        d.set_item("at_boundary", st.at_boundary.into_pyarray(py))?;
+        d.set_item("columns", columns_dict(py, &st.columns)?)?;
+        match st.heat {
+            None => d.set_item("heat", py.None())?,
+            Some(h) => {
+                let hd = PyDict::new(py);
+                hd.set_item("time", h.time)?;
+                hd.set_item("steps", h.steps)?;
+                hd.set_item("released", h.released)?;
+                hd.set_item("lost", h.lost)?;
+                hd.set_item("temperature", h.temperature.into_pyarray(py))?;
+                hd.set_item("conversion", h.conversion.into_pyarray(py))?;
+                d.set_item("heat", hd)?;
+            }
+        }
+        Ok(d)
+    }
+
+    /// Continue from a state taken by `get_state` on a run of the same scene.
+    /// Checked first (InputError naming `state.<key>`); on an error nothing
+    /// changes. With a solved temperature, the heat solver this simulation
+    /// was built with must hold the state's heat temperature and conversion.
+    fn set_state<'py>(&self, py: Python<'py>, state: &Bound<'py, PyDict>) -> PyResult<()> {
+        let (top, cp, hp) = ("state.", "state.columns.", "state.heat.");
+        let cols: Bound<'py, PyDict> = item(py, state, top, "columns", "a dict of arrays")?;
+        let particle: PyReadonlyArray1<'py, u32> =
+            item(py, &cols, cp, "particle", "a 1-D uint32 array")?;
+        let columns = Columns {
+            time: f64s(py, &cols, cp, "time")?,
+            particle: particle.as_array().to_vec(),
+            r: f64s(py, &cols, cp, "r")?,
+            temperature: f64s(py, &cols, cp, "temperature")?,
+            viscosity: f64s(py, &cols, cp, "viscosity")?,
+            velocity: f64s(py, &cols, cp, "velocity")?,
+            velocity_exact: f64s(py, &cols, cp, "velocity_exact")?,
+            velocity_gradient: f64s(py, &cols, cp, "velocity_gradient")?,
+            arrested: bools(py, &cols, cp, "arrested")?,
+            at_boundary: bools(py, &cols, cp, "at_boundary")?,
+        };
+        let heat: Option<Bound<'py, PyDict>> = item(py, state, top, "heat", "a dict or None")?;
+        let heat = match heat {
+            None => None,
+            Some(hd) => Some(HeatState {
+                time: item(py, &hd, hp, "time", "a float")?,
+                steps: item(py, &hd, hp, "steps", "a non-negative integer")?,
+                released: item(py, &hd, hp, "released", "a float")?,
+                lost: item(py, &hd, hp, "lost", "a float")?,
+                temperature: f64s(py, &hd, hp, "temperature")?,
+                conversion: f64s(py, &hd, hp, "conversion")?,
+            }),
+        };
+        let st = SimulationState {
+            step: item(py, state, top, "step", "a non-negative integer")?,
+            hint: item(py, state, top, "hint", "a non-negative integer")?,
+            rebuilds: item(py, state, top, "rebuilds", "a non-negative integer")?,
+            temp_dirty: item(py, state, top, "temp_dirty", "a bool")?,
+            r: f64s(py, state, top, "r")?,
+            arrested: bools(py, state, top, "arrested")?,
+            at_boundary: bools(py, state, top, "at_boundary")?,
+            temperature: f64s(py, state, top, "temperature")?,
+            viscosity: f64s(py, state, top, "viscosity")?,
+            mobility: f64s(py, state, top, "mobility")?,
+            velocity_exact: f64s(py, state, top, "velocity_exact")?,
+            velocity: f64s(py, state, top, "velocity")?,
+            velocity_gradient: f64s(py, state, top, "velocity_gradient")?,
+            viscosity_material: f64s(py, state, top, "viscosity_material")?,
+            r_built: f64s(py, state, top, "r_built")?,
+            r_interp: f64s(py, state, top, "r_interp")?,
+            columns,
+            heat,
+        };
+        let mut guard = self.inner.lock().map_err(|_| {
+            core_err(
+                py,
+                CoreError::input("simulation", "a previous call failed mid-step"),
+            )
+        })?;
+        let sim: &mut Core = &mut guard;
+        detached(py, self.pool.as_deref(), move || sim.set_state(st))
     }
 
     /// Steps taken so far.
@@ -186,22 +369,7 @@ impl Simulation {
             .inner
             .lock()
             .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?;
-        let c = &sim.columns;
-        let d = PyDict::new(py);
-        d.set_item("time", c.time.clone().into_pyarray(py))?;
-        d.set_item("particle", c.particle.clone().into_pyarray(py))?;
-        d.set_item("r", c.r.clone().into_pyarray(py))?;
-        d.set_item("temperature", c.temperature.clone().into_pyarray(py))?;
-        d.set_item("viscosity", c.viscosity.clone().into_pyarray(py))?;
-        d.set_item("velocity", c.velocity.clone().into_pyarray(py))?;
-        d.set_item("velocity_exact", c.velocity_exact.clone().into_pyarray(py))?;
-        d.set_item(
-            "velocity_gradient",
-            c.velocity_gradient.clone().into_pyarray(py),
-        )?;
-        d.set_item("arrested", c.arrested.clone().into_pyarray(py))?;
-        d.set_item("at_boundary", c.at_boundary.clone().into_pyarray(py))?;
-        Ok(d)
+        columns_dict(py, &sim.columns)
     }
 
     /// The heat solver's state when the temperature is solved: time, steps,
@@ -247,4 +415,23 @@ impl Simulation {
         d.set_item("rebuilds", sim.rebuilds)?;
         Ok(d)
     }
+}
+
+/// The history columns as a dict of 1-D arrays (copies).
+fn columns_dict<'py>(py: Python<'py>, c: &Columns) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("time", c.time.clone().into_pyarray(py))?;
+    d.set_item("particle", c.particle.clone().into_pyarray(py))?;
+    d.set_item("r", c.r.clone().into_pyarray(py))?;
+    d.set_item("temperature", c.temperature.clone().into_pyarray(py))?;
+    d.set_item("viscosity", c.viscosity.clone().into_pyarray(py))?;
+    d.set_item("velocity", c.velocity.clone().into_pyarray(py))?;
+    d.set_item("velocity_exact", c.velocity_exact.clone().into_pyarray(py))?;
+    d.set_item(
+        "velocity_gradient",
+        c.velocity_gradient.clone().into_pyarray(py),
+    )?;
+    d.set_item("arrested", c.arrested.clone().into_pyarray(py))?;
+    d.set_item("at_boundary", c.at_boundary.clone().into_pyarray(py))?;
+    Ok(d)
 }
