@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 import polars as pl
 
 import shsph
-from shsph.errors import ShsphError
+from shsph.errors import InputError, ShsphError
 
 __all__ = ["main"]
 
@@ -31,11 +32,15 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     paper.add_argument("--integrator", default="forward_euler", choices=["forward_euler", "exponential"])
     paper.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    paper.add_argument("--t-end", type=float, default=3.0, help="simulated time, s (default 3)")
+    paper.add_argument("--dt", type=float, default=1e-6, help="time step, s (default 1e-6)")
+    _long_run_options(paper)
 
     runp = sub.add_parser("run", help="run a case described in a TOML file")
     runp.add_argument("case", type=Path, help="CASE.toml (schema in README.md)")
     runp.add_argument("--out", type=Path, required=True, help="output directory")
     runp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _long_run_options(runp)
 
     demo = sub.add_parser("demo", help="the MSPH operators on the built-in jittered-lattice case")
     demo.add_argument("--out", type=Path, help="also write demo.csv into this directory")
@@ -61,23 +66,56 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT), partial outputs written
+
+
+def _long_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--checkpoint-every", metavar="N|Ss",
+        help="write a checkpoint every N steps, or every S seconds with a suffix s (e.g. 60s)",
+    )  # fmt: skip
+    p.add_argument("--checkpoint", type=Path, help="checkpoint file (default OUT/checkpoint.npz)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
+
+
+def _checkpoint_every(text: str | None) -> int | float | None:
+    if text is None:
+        return None
+    try:
+        return float(text[:-1]) if text.endswith("s") else int(text)
+    except ValueError:
+        raise InputError(
+            f"--checkpoint-every: {text!r}; expected a number of steps (100000) or seconds (60s)",
+            "checkpoint_every",
+        ) from None
+
+
 def _show(frame: pl.DataFrame) -> None:
     with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_width_chars=200, fmt_float="mixed"):
         print(frame)
 
 
-def _run_scene(args: argparse.Namespace) -> None:
+def _run_scene(args: argparse.Namespace) -> int:
     from shsph.cases import centrifugal_thermite
     from shsph.config import load_scene
     from shsph.run import run
 
     if args.command == "paper":
-        scene = centrifugal_thermite(viscosity=args.viscosity, integrator=args.integrator)
+        scene = centrifugal_thermite(
+            viscosity=args.viscosity, integrator=args.integrator, t_end=args.t_end, dt=args.dt
+        )
     else:
         scene = load_scene(args.case)
     for note in scene.notes:
         print(f"note: {note}")
-    result = run(scene)
+    every = _checkpoint_every(args.checkpoint_every)
+    checkpoint = args.checkpoint
+    if checkpoint is None and (every is not None or args.resume):
+        checkpoint = args.out / "checkpoint.npz"
+    print(f"running {scene.steps} steps of {scene.dt:g} s", flush=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the interruption is reported below
+        result = run(scene, checkpoint=checkpoint, checkpoint_every=every, resume=args.resume)
     figures = not args.no_figures
     if figures:
         try:
@@ -91,13 +129,22 @@ def _run_scene(args: argparse.Namespace) -> None:
     print(f"{d['steps']} steps of {d['dt']:g} s in {d['wall_time']:.2f} s; wrote:")
     for path in written:
         print(f"  {path}")
+    if result.partial:
+        print(
+            f"shsph: interrupted at step {d['steps']} of {scene.steps}: the outputs are partial "
+            "(summary.csv column partial, history.parquet metadata shsph.partial)",
+            file=sys.stderr,
+        )
+        return INTERRUPTED
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    status = 0
     try:
         if args.command in ("paper", "run"):
-            _run_scene(args)
+            status = _run_scene(args)
         elif args.command == "demo":
             from shsph.demo import operators_demo
 
@@ -157,4 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ShsphError as exc:
         print(f"shsph: error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    except KeyboardInterrupt:
+        print("shsph: interrupted (nothing more was written)", file=sys.stderr)
+        return INTERRUPTED
+    return status
