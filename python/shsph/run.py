@@ -510,18 +510,25 @@ def _energy(state: dict[str, Any], plan: dict[str, Any]) -> dict[str, float]:
 def _history(scene: Scene, cols: dict[str, Any]) -> pl.DataFrame:
     parts = scene.particles
     idx = cols["particle"].astype(np.int64)
-    r0 = np.array([p.r for p in parts])[idx]
-    material = np.array([p.material for p in parts])[idx]
-    size_code = np.array([p.size_code for p in parts])[idx]
+    # per-particle columns gathered by index (strings stay in Polars: fast)
+    per = pl.DataFrame(
+        {
+            "material": [p.material for p in parts],
+            "size_code": [p.size_code for p in parts],
+            "diameter": np.array([p.diameter for p in parts], dtype=np.float64),
+            "z": np.array([p.z for p in parts], dtype=np.float64),
+        }
+    )[idx]
+    r0 = np.array([p.r for p in parts], dtype=np.float64)[idx]
     frame = pl.DataFrame(
         {
             "time": cols["time"],
             "particle": idx,
-            "material": material,
-            "size_code": size_code,
-            "diameter": np.array([p.diameter for p in parts])[idx],
+            "material": per["material"],
+            "size_code": per["size_code"],
+            "diameter": per["diameter"],
             "r": cols["r"],
-            "z": np.array([p.z for p in parts])[idx],
+            "z": per["z"],
             "temperature": cols["temperature"],
             "viscosity": cols["viscosity"],
             "velocity": cols["velocity"],
