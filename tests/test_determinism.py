@@ -1,0 +1,72 @@
+"""Results are bit for bit the same for 1 and 2 threads and from run to run."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+import shsph
+
+PROBE = Path(__file__).with_name("_determinism_probe.py")
+
+
+def _bits(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a).tobytes()
+
+
+def test_operators_threads_1_and_2_bitwise(rng):
+    pts = rng.uniform(0, 1, (4000, 2))
+    f = np.exp(pts[:, 0]) * np.cos(3 * pts[:, 1])
+    for geometry in ("planar", "axisymmetric"):
+        for laplacian in ("default", "msph"):
+            out = []
+            for threads in (1, 2, 1, 2):
+                ops = shsph.Operators(
+                    pts, 0.03, geometry=geometry, laplacian=laplacian, on_ill_conditioned="fallback",
+                    threads=threads,
+                )  # fmt: skip
+                d = ops.derivatives(f)
+                out.append((_bits(ops.laplacian(f)), [_bits(d[c].to_numpy()) for c in d.columns]))
+            assert all(o == out[0] for o in out[1:]), (geometry, laplacian)
+
+
+@pytest.mark.parametrize("temperature", ["prescribed", "solved"])
+def test_run_threads_1_and_2_bitwise(temperature):
+    extra = {"temperature": "solved"} if temperature == "solved" else {}
+    scene = shsph.cases.centrifugal_thermite(t_end=0.1, **extra)
+    runs = [shsph.run(scene, threads=t) for t in (1, 2, 2)]
+    for other in runs[1:]:
+        assert other.history.columns == runs[0].history.columns
+        for name in runs[0].history.columns:
+            a, b = runs[0].history[name], other.history[name]
+            if a.dtype == pl.Float64:
+                assert _bits(a.to_numpy()) == _bits(b.to_numpy()), name
+            else:
+                assert a.equals(b), name
+        assert other.diagnostics["energy"] == runs[0].diagnostics["energy"]
+
+
+@pytest.mark.slow
+def test_everything_bitwise_under_rayon_1_and_2_threads(tmp_path):
+    """Operators, the four heat integrators and shsph.run, computed in fresh
+    processes with the global pool at 1 and 2 threads (twice at 2)."""
+    files = []
+    for k, threads in enumerate(("1", "2", "2")):
+        path = tmp_path / f"r{k}.npz"
+        env = os.environ | {"RAYON_NUM_THREADS": threads}
+        out = subprocess.run(
+            [sys.executable, str(PROBE), str(path)], env=env, capture_output=True, text=True, check=False
+        )
+        assert out.returncode == 0, out.stderr
+        files.append(np.load(path))
+    keys = files[0].files
+    assert len(keys) > 40
+    for other in files[1:]:
+        assert other.files == keys
+        differ = [k for k in keys if _bits(files[0][k]) != _bits(other[k])]
+        assert not differ, differ
