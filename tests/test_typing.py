@@ -27,3 +27,32 @@ def test_package_is_strictly_typed():
         capture_output=True, text=True, check=False, cwd=ROOT,
     )  # fmt: skip
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_user_script_is_strictly_typed():
+    """A script using the public API type-checks under --strict (the stub and
+    py.typed reach a user), and a type error in one is caught."""
+    script = ROOT / "tests" / "typing_user_script.py"
+    out = subprocess.run(
+        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", str(script)],
+        capture_output=True, text=True, check=False, cwd=ROOT / "tests",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_user_script_type_errors_are_caught(tmp_path):
+    bad = tmp_path / "bad_script.py"
+    bad.write_text(
+        "import shsph\n"
+        "res = shsph.run(shsph.cases.centrifugal_thermite(), checkpoint_every='often')\n"
+        "n: str = shsph.Operators([[0.0, 0.0]], 1.0).dim\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", str(bad)],
+        capture_output=True, text=True, check=False, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "checkpoint_every" in out.stdout
+    assert (
+        'Incompatible types in assignment (expression has type "int", variable has type "str")' in out.stdout
+    )
