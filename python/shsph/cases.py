@@ -43,6 +43,12 @@ def paper_temperature_history(
     ``alumina_solidifies`` s and the iron solidus (1535 C) at
     ``iron_solidifies`` s, as the paper reports.
     """
+    if isinstance(peak, bool) or not isinstance(peak, int | float) or not (ALUMINA_SOLIDUS < peak < 1e5):
+        raise InputError(
+            f"peak_temperature: value is {peak!r} K; the constructed history needs a peak "
+            f"above the alumina solidus ({ALUMINA_SOLIDUS} K) and below 1e5 K",
+            "peak_temperature",
+        )
     t1, t2 = alumina_solidifies - t_peak, iron_solidifies - t_peak
     s1, s2 = ALUMINA_SOLIDUS, IRON_MELTING
 

@@ -95,6 +95,12 @@ def _temperature(table: Any, text: str, source: str, base_dir: Path | None) -> P
     if unknown:
         raise InputError(f"temperature.{unknown[0]}: unknown key {where}", f"temperature.{unknown[0]}")
     if "csv" in table:
+        if not isinstance(table["csv"], str) or not table["csv"]:
+            raise InputError(
+                f"temperature.csv: expected a file name (a non-empty string), got {table['csv']!r} "
+                f"({source} {_line(text, 'csv')})",
+                "temperature.csv",
+            )
         path = Path(table["csv"])
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path

@@ -6,5 +6,6 @@ mod heat;
 mod kernel;
 mod neighbours;
 mod policy;
+mod properties;
 mod reproduction;
 mod stability;
