@@ -421,21 +421,24 @@ def test_random_solved_temperature_scenes(kind, n, data):
 # Known defects the fuzzing found (strict xfail: they fail loudly once fixed).
 
 
-@pytest.mark.xfail(reason="finite values near f64::MAX overflow to inf in the stencil mat-vec (core)")
 def test_values_near_float_max_overflow():
+    # found by fuzzing: finite values near f64::MAX used to give inf; now an InputError on `values`
     pts = np.random.default_rng(0).uniform(0, 1, (200, 2))
     ops = shsph.Operators(pts, 0.15)
     v = np.zeros(200)
     v[0] = 1e308
-    try:
-        d, lap = ops.derivatives(v), ops.laplacian(v)
-    except shsph.ShsphError:
-        return
-    assert np.isfinite(d.to_numpy()).all()
-    assert np.isfinite(lap).all()
+    with pytest.raises(shsph.InputError, match="values: the result overflows"):
+        ops.laplacian(v)
+    with pytest.raises(shsph.InputError, match="values: the result overflows"):
+        ops.derivatives(v)
+    v[0] = 1e300  # large but representable results are returned
+    assert np.isfinite(ops.laplacian(v)).all()
 
 
-@pytest.mark.xfail(reason="the default Laplacian's NNLS build is pathologically slow on degenerate clouds")
+@pytest.mark.xfail(
+    reason="the default Laplacian's dual Newton + NNLS costs ~5 ms a particle when all 150 particles "
+    "neighbour each other in a degenerate (1e-6 h) cluster; not a hang, but 100x the MSPH build"
+)
 def test_default_laplacian_on_degenerate_clouds_is_slow():
     import time
 
@@ -449,11 +452,12 @@ def test_default_laplacian_on_degenerate_clouds_is_slow():
     assert default < 50 * msph + 0.05, (default, msph)
 
 
-@pytest.mark.xfail(reason="a 1D cloud [0, 0, 2.64e-149] with h = 1 returns NaN derivatives (core)")
 def test_near_duplicate_tiny_points_give_nan():
+    # found by fuzzing: a NaN inverse passed the condition check (f64::max drops NaN); now it falls back
     try:
         d = shsph.Operators(np.array([0.0, 0.0, 2.640651327926103e-149]), 1.0, on_ill_conditioned="fallback")
         out = d.derivatives(np.ones(3))
     except shsph.ShsphError:
         return
     assert np.isfinite(out.to_numpy()).all()
+    assert d.diagnostics["order_used"].to_list() == [0, 0, 0]

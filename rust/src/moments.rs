@@ -319,6 +319,10 @@ fn norm_1<const M: usize>(a: &[[f64; M]; M]) -> f64 {
         for row in a {
             s += row[l].abs();
         }
+        // NaN propagates (f64::max would drop it): a NaN inverse is never accepted
+        if s.is_nan() {
+            return f64::NAN;
+        }
         best = best.max(s);
     }
     best

@@ -24,7 +24,11 @@ pub fn solve(a: &[f64], m: usize, n: usize, b: &[f64], reg: &[f64]) -> (Vec<f64>
     let mut w = vec![0.0; n];
     let mut passive = vec![false; n];
     let mut z = vec![0.0; n];
-    for _outer in 0..3 * n {
+    // Each outer pass frees one variable; a solution needs about as many
+    // positive weights as there are moment conditions (m), so the passes are
+    // capped at 4 m + 24 (not 3 n): a cloud whose particles all neighbour each
+    // other (n in the hundreds) then costs O(m) passes, not O(n).
+    for _outer in 0..(3 * n).min(4 * m + 24) {
         // gradient of the objective: c - Q w
         let grad: Vec<f64> = (0..n)
             .map(|i| c[i] - (0..n).map(|j| q[i * n + j] * w[j]).sum::<f64>())

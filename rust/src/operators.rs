@@ -348,6 +348,7 @@ impl Stencils {
         let m = self.slots;
         let mut interleaved = vec![0.0; self.len() * m];
         sparse::apply_blocked(&self.neighbours, &self.weights, m, values, &mut interleaved);
+        overflowed(values, &interleaved, m)?;
         Ok((0..m)
             .map(|k| interleaved.iter().skip(k).step_by(m).copied().collect())
             .collect())
@@ -369,7 +370,7 @@ impl Stencils {
             ));
         }
         sparse::apply(&self.neighbours, &self.laplacian, values, out);
-        Ok(())
+        overflowed(values, out, 1)
     }
 
     /// The Laplacian of `values`.
@@ -384,6 +385,25 @@ impl Stencils {
         self.neighbours.memory_bytes()
             + 8 * (self.weights.len() + self.laplacian.len() + self.volumes.len())
             + self.len() * (4 + 8 + 1)
+    }
+}
+
+/// Finite values can still give an infinite derivative (magnitudes near
+/// f64::MAX times weights ~ 1/h^2): report it rather than return inf.
+fn overflowed(values: &[f64], out: &[f64], slots: usize) -> Result<()> {
+    match out.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(k) => {
+            let big = values.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            Err(CoreError::input(
+                "values",
+                format!(
+                    "the result overflows at particle {}: values of magnitude up to {big:e} are \
+                     too large for these stencils (rescale them)",
+                    k / slots
+                ),
+            ))
+        }
     }
 }
 
