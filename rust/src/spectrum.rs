@@ -2,7 +2,7 @@
 //! marching): rightmost real part, spectral radius, and the largest stable
 //! forward-Euler step.
 //!
-//! Arnoldi (m = min(N, 120) steps, full reorthogonalisation, a fixed seed) on
+//! Arnoldi (m = min(N, 120) steps, 60 above 2e5 free particles; full reorthogonalisation, a fixed seed) on
 //! the operator restricted to the free particles (Dirichlet ones removed)
 //! gives Ritz values that converge first to the outermost eigenvalues: the
 //! growing grid-scale modes of an unstable stencil and the most negative
@@ -13,6 +13,7 @@
 //! its bound; the stable step is `min over Ritz values of 2 |Re l| / |l|^2`.
 
 use nalgebra::DMatrix;
+use rayon::prelude::*;
 
 use crate::neighbours::NeighbourList;
 
@@ -41,25 +42,44 @@ impl Restricted<'_> {
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         let off = self.nbrs.offsets();
         let idx = self.nbrs.indices();
-        for i in 0..x.len() {
-            if !self.free[i] {
-                y[i] = 0.0;
-                continue;
-            }
-            let mut s = 0.0;
-            for k in off[i]..off[i + 1] {
-                let j = idx[k] as usize;
-                if self.free[j] {
-                    s += self.w[k] * x[j];
+        y.par_chunks_mut(BLOCK).enumerate().for_each(|(c, out)| {
+            for (k, yi) in out.iter_mut().enumerate() {
+                let i = c * BLOCK + k;
+                if !self.free[i] {
+                    *yi = 0.0;
+                    continue;
                 }
+                let mut s = 0.0;
+                for k in off[i]..off[i + 1] {
+                    let j = idx[k] as usize;
+                    if self.free[j] {
+                        s += self.w[k] * x[j];
+                    }
+                }
+                *yi = s;
             }
-            y[i] = s;
-        }
+        });
     }
 }
 
+/// Entries per parallel block of the vector operations. Fixed, so the sums
+/// (block sums added in block order) are the same for any thread count.
+const BLOCK: usize = 1 << 14;
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    a.par_chunks(BLOCK)
+        .zip(b.par_chunks(BLOCK))
+        .map(|(x, y)| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>())
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum()
+}
+
+/// `a -= c b`, in parallel.
+fn axpy_sub(a: &mut [f64], c: f64, b: &[f64]) {
+    a.par_chunks_mut(BLOCK)
+        .zip(b.par_chunks(BLOCK))
+        .for_each(|(x, y)| x.iter_mut().zip(y).for_each(|(p, q)| *p -= c * q));
 }
 
 /// Estimate the spectrum of `w` (over `nbrs`) restricted to `free` particles.
@@ -91,7 +111,9 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
             mode_particles: vec![],
         };
     }
-    let m = n_free.min(120);
+    // 120 Krylov vectors (60 above 2e5 free particles: the basis is m N
+    // doubles, and its reorthogonalisation streams it 4 m times)
+    let m = n_free.min(if n_free > 200_000 { 60 } else { 120 });
     let mut state = 0x9E37_79B9_7F4A_7C15u64;
     let mut v0: Vec<f64> = (0..n)
         .map(|i| {
@@ -117,7 +139,7 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
             for (j, vj) in basis.iter().enumerate() {
                 let c = dot(&wv, vj);
                 hess[(j, k)] += c;
-                wv.iter_mut().zip(vj).for_each(|(a, b)| *a -= c * b);
+                axpy_sub(&mut wv, c, vj);
             }
         }
         let beta = dot(&wv, &wv).sqrt();
