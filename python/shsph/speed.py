@@ -390,6 +390,9 @@ def plot(scale: pl.DataFrame, bessel: pl.DataFrame | None, pysph: pl.DataFrame |
             continue
         ax = axes[k]
         k += 1
+        if "threads" not in frame.columns:
+            frame = frame.with_columns(threads=pl.lit(None, dtype=pl.Int64))
+        frame = frame.filter(pl.col("error_l2").is_not_null())
         for (code, lap, integ, t), g in frame.group_by(
             "code", "laplacian", "integrator", pl.col("threads").fill_null(1), maintain_order=True
         ):
