@@ -29,7 +29,7 @@ KINDS = ["uniform", "clustered", "collinear", "duplicated", "lattice", "offset"]
 # junk floats that inputs must survive
 JUNK = [math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-320, 1e308, -1e308, 5e-324]
 
-VALUE_JUNK = (math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-320, 1e300, 5e-324)
+VALUE_JUNK = (math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-320, 1e100, 5e-324)
 
 EXAMPLES: Counter[str] = Counter()
 ERRORS: Counter[str] = Counter()
@@ -169,7 +169,7 @@ def test_junk_h_volumes_and_values(data, cloud):
     n = pts.shape[0]
     h_arg = data.draw(st.one_of(st.just(h), junk_array(n, (0.5 * h, 2 * h))))
     vol = data.draw(st.one_of(st.none(), junk_array(n, (1e-3, 1.0))))
-    # not +-1e308 in values: see test_values_near_float_max_overflow
+    # no values above 1e100: f / h^2 overflows to inf (see test_values_near_float_max_overflow)
     values = data.draw(junk_array(n, (-1.0, 1.0), VALUE_JUNK))
     try:
         ops = shsph.Operators(pts, h_arg, volumes=vol, on_ill_conditioned="fallback")
@@ -302,6 +302,9 @@ def test_random_heat_problems(n, dim, junk, reaction, integrator, laplacian):
     x = np.linspace(0.0, 1.0, n) if dim == 1 else np.stack(np.meshgrid(*[np.linspace(0, 1, n)] * 2), -1)
     pts = x if dim == 1 else x.reshape(-1, 2)[: max(1, n * 4)]
     props = {"rho": 1.0, "heat_capacity": 1.0, "conductivity": 1.0, "initial": 1000.0} | junk
+    if integrator in ("backward_euler", "crank_nicolson") and abs(props["conductivity"]) > 1e100:
+        # hangs in BiCGStab (reported): see test_implicit_solve_with_huge_conductivity_hangs
+        props["conductivity"] = 1e100
     try:
         problem = HeatProblem(
             points=pts, h=1.3 / max(1, n - 1), area_per_volume=1.0, laplacian=laplacian,
@@ -309,6 +312,11 @@ def test_random_heat_problems(n, dim, junk, reaction, integrator, laplacian):
             **props,
         )  # fmt: skip
         dt: float | str = "auto" if integrator in ("forward_euler", "ssp_rk3") else 1e-3
+        if dt == "auto":
+            stable = float(problem.solver().stability()["stable_dt_explicit"])
+            assert stable > 0
+            if 0.005 / (0.9 * stable) > 20_000:
+                return  # a legitimately stiff problem: too many explicit steps for a fuzz example
         t, _, _ = problem.solve(0.005, dt=dt, integrator=integrator)
     except shsph.ShsphError as exc:
         reached("heat", exc)
@@ -457,3 +465,26 @@ def test_near_duplicate_tiny_points_give_nan():
     except shsph.ShsphError:
         return
     assert np.isfinite(out.to_numpy()).all()
+
+
+@pytest.mark.xfail(reason="implicit heat steps with conductivity >= 1e200 never return (BiCGStab, core)")
+def test_implicit_solve_with_huge_conductivity_hangs():
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from shsph.heat import HeatProblem\n"
+        "p = HeatProblem(np.linspace(0, 1, 10), 1.3 / 9, 1.0, 1.0, 1e200, 1000.0)\n"
+        "try:\n    p.solve(0.005, dt=1e-3, integrator='backward_euler')\n"
+        "except Exception as e:\n    print(type(e).__name__)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError("still running after 5 s") from None
+    assert proc.returncode == 0
+    assert "Error" in out

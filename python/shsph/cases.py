@@ -194,7 +194,8 @@ def centrifugal_thermite(**overrides: Any) -> Scene:
         temperature = solved_thermal_domain(surface)
     elif temperature is None:
         temperature = paper_temperature_history(
-            t_end=t_end if isinstance(t_end, int | float) and t_end > 0 else 3.0,
+            # a bad t_end is reported by Scene.validate, not by the history's construction
+            t_end=t_end if isinstance(t_end, int | float) and 0 < t_end < 1e9 else 3.0,
             peak=overrides.get("peak_temperature", PEAK_TEMPERATURE),
         )
     viscosity = overrides.get("viscosity", "literature")

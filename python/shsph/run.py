@@ -229,7 +229,10 @@ def run(
             )
         plan["heat"] = heat
         plan["heat_initial_energy"] = heat.state()[2]
-        plan["heat_every"] = max(1, int(dt_heat / scene.dt))
+        # a nearly inert cloud has a huge (or no) stability limit: more than the
+        # run's steps between heat steps means none at all
+        ratio = min(dt_heat / scene.dt, scene.steps + 1.0)
+        plan["heat_every"] = max(1, int(ratio))
     path = None if checkpoint is None else Path(checkpoint)
     fingerprint = _fingerprint(scene, plan)
     saved = None

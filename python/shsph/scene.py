@@ -232,6 +232,12 @@ class Scene:
         _positive("dt", self.dt)
         _positive("t_end", self.t_end)
         _positive("output_interval", self.output_interval)
+        for name, span in (("t_end", self.t_end), ("output_interval", self.output_interval)):
+            ratio = span / self.dt
+            if not ratio < 1e15:
+                raise InputError(
+                    f"dt: {self.dt!r} s makes {name} = {span!r} s {ratio:.3e} steps (more than 1e15)", "dt"
+                )
         if self.steps < 1:
             raise InputError(f"t_end: {self.t_end} s is shorter than one step dt = {self.dt} s", "t_end")
         if abs(self.steps * self.dt - self.t_end) > 1e-9 * self.t_end:
