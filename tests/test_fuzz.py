@@ -471,8 +471,9 @@ def test_near_duplicate_tiny_points_give_nan():
     assert d.diagnostics["order_used"].to_list() == [0, 0, 0]
 
 
-@pytest.mark.xfail(reason="implicit heat steps with conductivity >= 1e200 never return (BiCGStab, core)")
 def test_implicit_solve_with_huge_conductivity_hangs():
+    # found by fuzzing: the spectrum check's QR iteration stalled on an overflowed Hessenberg matrix;
+    # the Arnoldi now runs on the operator scaled by its Gershgorin radius, and a non-finite estimate is refused
     import subprocess
     import sys
 

@@ -541,6 +541,16 @@ impl HeatSolver {
     /// (its `stable_dt` is the largest forward-Euler step).
     pub fn check_stability(&self, h_mean: f64, dim: usize) -> Result<Spectrum> {
         let s = self.spectrum();
+        if !(s.spectral_radius.is_finite() && s.max_real.is_finite()) {
+            return Err(CoreError::input(
+                "conductivity",
+                format!(
+                    "the conduction operator's spectrum cannot be estimated in f64 (Gershgorin \
+                     radius {:e} 1/s: k / (rho c_p h^2) is out of range): rescale the problem",
+                    s.real_bound.abs().max(s.spectral_radius)
+                ),
+            ));
+        }
         if s.max_real > 1e-9 * s.spectral_radius.max(1e-300) {
             let v: f64 = self.ops.volumes.iter().sum::<f64>() / self.ops.volumes.len() as f64;
             return Err(CoreError::UnstableOperator {

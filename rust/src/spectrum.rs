@@ -36,6 +36,9 @@ struct Restricted<'a> {
     nbrs: &'a NeighbourList,
     w: &'a [f64],
     free: &'a [bool],
+    /// the operator is applied times this (1 / its Gershgorin radius), so
+    /// that the Krylov vectors stay O(1) whatever the operator's units
+    scale: f64,
 }
 
 impl Restricted<'_> {
@@ -56,7 +59,7 @@ impl Restricted<'_> {
                         s += self.w[k] * x[j];
                     }
                 }
-                *yi = s;
+                *yi = s * self.scale;
             }
         });
     }
@@ -85,7 +88,12 @@ fn axpy_sub(a: &mut [f64], c: f64, b: &[f64]) {
 /// Estimate the spectrum of `w` (over `nbrs`) restricted to `free` particles.
 pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
     let n = nbrs.len();
-    let op = Restricted { nbrs, w, free };
+    let mut op = Restricted {
+        nbrs,
+        w,
+        free,
+        scale: 1.0,
+    };
     let n_free = free.iter().filter(|&&f| f).count();
     // Gershgorin bounds over free rows
     let (mut real_bound, mut radius_bound) = (f64::NEG_INFINITY, 0.0f64);
@@ -111,6 +119,18 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
             mode_particles: vec![],
         };
     }
+    if !(radius_bound.is_finite() && real_bound.is_finite()) {
+        // weights that overflow: no estimate (the caller refuses the operator)
+        return Spectrum {
+            max_real: f64::NAN,
+            spectral_radius: f64::INFINITY,
+            stable_dt: 0.0,
+            real_bound,
+            mode_particles: vec![],
+        };
+    }
+    let sigma = if radius_bound > 0.0 { radius_bound } else { 1.0 };
+    op.scale = 1.0 / sigma;
     // 120 Krylov vectors (60 above 2e5 free particles: the basis is m N
     // doubles, and its reorthogonalisation streams it 4 m times)
     let m = n_free.min(if n_free > 200_000 { 60 } else { 120 });
@@ -144,7 +164,7 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
         }
         let beta = dot(&wv, &wv).sqrt();
         hess[(k + 1, k)] = beta;
-        if beta <= 1e-12 * radius_bound.max(1e-300) {
+        if beta <= 1e-12 * (radius_bound / sigma).max(1e-300) || !beta.is_finite() {
             k_used = k + 1;
             break;
         }
@@ -152,7 +172,13 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
         basis.push(wv);
     }
     let h = hess.view((0, 0), (k_used, k_used)).into_owned();
-    let ritz = h.complex_eigenvalues();
+    // Ritz values of the scaled operator, back in the operator's units (a
+    // non-finite Hessenberg matrix would stall the QR iteration: use the bounds)
+    let ritz: Vec<nalgebra::Complex<f64>> = if h.iter().all(|x| x.is_finite()) {
+        h.complex_eigenvalues().iter().map(|l| l * sigma).collect()
+    } else {
+        vec![nalgebra::Complex::new(real_bound, 0.0), nalgebra::Complex::new(-radius_bound, 0.0)]
+    };
     let mut max_real = f64::NEG_INFINITY;
     let mut radius = 0.0f64;
     let mut stable_dt = f64::INFINITY;
@@ -170,7 +196,7 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
     let mut mode_particles = Vec::new();
     if max_real > 1e-9 * radius.max(1e-300) {
         // power iteration on (A + rho I): its dominant vector is the growing mode
-        let shift = radius_bound;
+        let shift = radius_bound / sigma;
         let mut x = basis[0].clone();
         let mut y = vec![0.0; n];
         for _ in 0..300 {
