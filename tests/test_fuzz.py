@@ -36,9 +36,10 @@ ERRORS: Counter[str] = Counter()
 FIELDS: dict[str, set[str]] = {}
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(autouse=True)
 def _report():
     yield
+    # rewritten after every test: a report survives an interrupted session
     path = os.environ.get("SHSPH_FUZZ_REPORT")
     if path:
         report = {
@@ -93,6 +94,9 @@ def clouds(draw, max_points: int = 10_000):
         # NNLS build takes ~30 s at 300 such points (reported; see
         # test_default_laplacian_on_degenerate_clouds_is_slow): keep them small
         n = min(n, 120)
+    if kind == "clustered":
+        # n / 3 neighbours each: the NNLS build grows ~k^2 per particle (2.3 s at 2000 in 3D)
+        n = min(n, 2000)
     scale = 10.0 ** draw(st.integers(-8, 8))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     if kind == "uniform":
