@@ -511,10 +511,8 @@ def test_implicit_solve_with_huge_conductivity_hangs():
     assert "Error" in out
 
 
-@pytest.mark.xfail(
-    reason="HeatSolver.stability() never returns for a diffusivity above ~1e200 (spectrum, core)"
-)
 def test_stability_with_huge_diffusivity_hangs():
+    # found by fuzzing; fixed: the stability estimate is scaled and refuses a non-finite result
     import subprocess
     import sys
 
