@@ -489,7 +489,8 @@ def test_near_duplicate_tiny_points_give_nan():
 
 def test_implicit_solve_with_huge_conductivity_hangs():
     # found by fuzzing: the spectrum check's QR iteration stalled on an overflowed Hessenberg matrix;
-    # the Arnoldi now runs on the operator scaled by its Gershgorin radius, and a non-finite estimate is refused
+    # the Arnoldi now runs on the operator scaled by its Gershgorin radius; a non-finite estimate
+    # is refused
     import subprocess
     import sys
 
