@@ -307,6 +307,18 @@ def test_interrupt_then_resume(
     reference: tuple[pl.DataFrame, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Ctrl-C (a KeyboardInterrupt in the main thread) while the third run is solving."""
+    # a process started in the background inherits SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: install it for this test
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _interrupt_then_resume(reference, tmp_path, monkeypatch)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _interrupt_then_resume(
+    reference: tuple[pl.DataFrame, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     frame, ref_out = reference
     real = SWEEP.run
     started: list[int] = []
