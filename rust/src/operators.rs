@@ -462,8 +462,13 @@ impl<const D: usize> Chunk<'_, D> {
     where
         Const<M>: DimMin<Const<M>, Output = Const<M>>,
     {
-        let (cloud, kernel, nbrs, volumes, options) =
-            (self.cloud, self.kernel, self.nbrs, self.volumes, self.options);
+        let (cloud, kernel, nbrs, volumes, options) = (
+            self.cloud,
+            self.kernel,
+            self.nbrs,
+            self.volumes,
+            self.options,
+        );
         let (first, n) = (self.first, self.n);
         let mut scratch: Vec<[f64; M]> = Vec::new();
         let mut wbuf: Vec<f64> = Vec::new();
@@ -492,15 +497,8 @@ impl<const D: usize> Chunk<'_, D> {
             };
             if options.derivatives || (options.laplacian && !positive) {
                 let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
-                let (c_i, o_i) = solve_particle::<D, M>(
-                    kernel,
-                    &nb,
-                    &options,
-                    i,
-                    w_i,
-                    msph_lap,
-                    &mut scratch,
-                )?;
+                let (c_i, o_i) =
+                    solve_particle::<D, M>(kernel, &nb, &options, i, w_i, msph_lap, &mut scratch)?;
                 cond_out[k] = c_i;
                 order_out[k] = o_i;
             } else {

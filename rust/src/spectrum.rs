@@ -129,7 +129,11 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
             mode_particles: vec![],
         };
     }
-    let sigma = if radius_bound > 0.0 { radius_bound } else { 1.0 };
+    let sigma = if radius_bound > 0.0 {
+        radius_bound
+    } else {
+        1.0
+    };
     op.scale = 1.0 / sigma;
     // 120 Krylov vectors (60 above 2e5 free particles: the basis is m N
     // doubles, and its reorthogonalisation streams it 4 m times)
@@ -177,7 +181,10 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
     let ritz: Vec<nalgebra::Complex<f64>> = if h.iter().all(|x| x.is_finite()) {
         h.complex_eigenvalues().iter().map(|l| l * sigma).collect()
     } else {
-        vec![nalgebra::Complex::new(real_bound, 0.0), nalgebra::Complex::new(-radius_bound, 0.0)]
+        vec![
+            nalgebra::Complex::new(real_bound, 0.0),
+            nalgebra::Complex::new(-radius_bound, 0.0),
+        ]
     };
     let mut max_real = f64::NEG_INFINITY;
     let mut radius = 0.0f64;

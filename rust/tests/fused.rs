@@ -54,7 +54,10 @@ fn bits(v: &[f64]) -> Vec<u64> {
 /// March `steps` steps on `threads` threads, either fused (`advance`) or one
 /// step at a time; returns (temperature bits, conversion bits, released, lost).
 fn march(s: &HeatSetup, threads: usize, steps: u64, fused: bool) -> (Vec<u64>, Vec<u64>, u64, u64) {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| {
         let mut solver = HeatSolver::new(s.clone()).unwrap();
         let dt = 0.5 * solver.gershgorin_dt();
@@ -82,8 +85,16 @@ fn two_step_kernel_equals_single_steps_bitwise() {
         let s = setup(150, form, false, false);
         let single = march(&s, 1, 7, false);
         for threads in [1, 2, 3] {
-            assert_eq!(march(&s, threads, 7, true), single, "{form:?}, {threads} threads");
-            assert_eq!(march(&s, threads, 7, false), single, "{form:?}, {threads} threads");
+            assert_eq!(
+                march(&s, threads, 7, true),
+                single,
+                "{form:?}, {threads} threads"
+            );
+            assert_eq!(
+                march(&s, threads, 7, false),
+                single,
+                "{form:?}, {threads} threads"
+            );
         }
         // and it did conduct: the hot spot cooled
         let t: Vec<f64> = single.0.iter().map(|b| f64::from_bits(*b)).collect();
@@ -97,8 +108,16 @@ fn fused_step_with_sources_is_thread_independent() {
     for (reaction, losses) in [(true, false), (false, true), (true, true)] {
         let s = setup(120, ConductionForm::Brookshaw, reaction, losses);
         let one = march(&s, 1, 5, true);
-        assert_eq!(march(&s, 2, 5, true), one, "reaction {reaction}, losses {losses}");
-        assert_eq!(march(&s, 2, 5, false), one, "reaction {reaction}, losses {losses}");
+        assert_eq!(
+            march(&s, 2, 5, true),
+            one,
+            "reaction {reaction}, losses {losses}"
+        );
+        assert_eq!(
+            march(&s, 2, 5, false),
+            one,
+            "reaction {reaction}, losses {losses}"
+        );
         if reaction {
             assert!(f64::from_bits(one.2) > 0.0, "heat released");
         }

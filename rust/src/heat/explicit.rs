@@ -153,9 +153,7 @@ impl HeatSolver {
                         let amb = me.ambient;
                         let sink = me.area[i]
                             * (me.h_conv[i] * (ti - amb)
-                                + me.emissivity[i]
-                                    * STEFAN_BOLTZMANN
-                                    * (ti.powi(4) - amb.powi(4)));
+                                + me.emissivity[i] * STEFAN_BOLTZMANN * (ti.powi(4) - amb.powi(4)));
                         q -= sink;
                         lost += sink * me.measure[i];
                     }

@@ -19,7 +19,10 @@ fn stream_sum(
 ) -> PyResult<f64> {
     let pool = operators::thread_pool(threads).map_err(|e| errors::core_err(py, e))?;
     let slice = data.as_slice().map_err(|e| {
-        errors::core_err(py, crate::error::CoreError::input("data", format!("must be contiguous: {e}")))
+        errors::core_err(
+            py,
+            crate::error::CoreError::input("data", format!("must be contiguous: {e}")),
+        )
     })?;
     errors::detached(py, pool.as_deref(), || Ok(crate::sparse::stream_sum(slice)))
 }

@@ -19,7 +19,9 @@ pub struct Operators {
     pool: Option<Arc<rayon::ThreadPool>>,
 }
 
-pub(crate) fn thread_pool(threads: Option<usize>) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
+pub(crate) fn thread_pool(
+    threads: Option<usize>,
+) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
     match threads {
         None => Ok(None),
         Some(0) => Err(CoreError::input(

@@ -26,21 +26,6 @@ pub struct Simulation {
     pool: Option<Arc<rayon::ThreadPool>>,
 }
 
-fn thread_pool(threads: Option<usize>) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
-    match threads {
-        None => Ok(None),
-        Some(0) => Err(CoreError::input(
-            "threads",
-            "value is 0; it must be at least 1",
-        )),
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map(|p| Some(Arc::new(p)))
-            .map_err(|e| CoreError::input("threads", format!("cannot start {n} threads: {e}"))),
-    }
-}
-
 /// `d[key]`, converted; a missing key or a wrong type is an InputError
 /// naming `{prefix}{key}` (e.g. `state.columns.time`).
 fn item<'py, T>(
@@ -158,7 +143,7 @@ impl Simulation {
         heat_every: u64,
         threads: Option<usize>,
     ) -> PyResult<Self> {
-        let pool = thread_pool(threads).map_err(|e| core_err(py, e))?;
+        let pool = super::operators::thread_pool(threads).map_err(|e| core_err(py, e))?;
         let heat_model = match heat {
             Some(h) => Some(h.snapshot(py)?),
             None => None,
