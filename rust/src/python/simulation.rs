@@ -55,14 +55,25 @@ where
     })
 }
 
+/// A 1-D array entry of a state dict, copied out (`what` names the expected type).
+fn array<'py, T: numpy::Element + Copy + 'static>(
+    py: Python<'py>,
+    d: &Bound<'py, PyDict>,
+    prefix: &str,
+    key: &str,
+    what: &str,
+) -> PyResult<Vec<T>> {
+    let a: PyReadonlyArray1<'py, T> = item(py, d, prefix, key, what)?;
+    Ok(a.as_array().to_vec())
+}
+
 fn f64s<'py>(
     py: Python<'py>,
     d: &Bound<'py, PyDict>,
     prefix: &str,
     key: &str,
 ) -> PyResult<Vec<f64>> {
-    let a: PyReadonlyArray1<'py, f64> = item(py, d, prefix, key, "a 1-D float64 array")?;
-    Ok(a.as_array().to_vec())
+    array(py, d, prefix, key, "a 1-D float64 array")
 }
 
 fn bools<'py>(
@@ -71,8 +82,7 @@ fn bools<'py>(
     prefix: &str,
     key: &str,
 ) -> PyResult<Vec<bool>> {
-    let a: PyReadonlyArray1<'py, bool> = item(py, d, prefix, key, "a 1-D bool array")?;
-    Ok(a.as_array().to_vec())
+    array(py, d, prefix, key, "a 1-D bool array")
 }
 
 fn vec(a: PyReadonlyArray1<'_, f64>) -> Vec<f64> {
