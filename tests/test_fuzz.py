@@ -459,21 +459,52 @@ def test_values_near_float_max_overflow():
     assert np.isfinite(ops.laplacian(v)).all()
 
 
-@pytest.mark.xfail(
-    reason="the default Laplacian's dual Newton + NNLS costs ~5 ms a particle when all 150 particles "
-    "neighbour each other in a degenerate (1e-6 h) cluster; not a hang, but 100x the MSPH build"
-)
-def test_default_laplacian_on_degenerate_clouds_is_slow():
+_DEGENERATE = {
+    # all particles neighbour each other in a 1e-6 h cluster far from the origin
+    "cluster": (1e6 + np.random.default_rng(1).uniform(0, 1e-6, (150, 2)), 0.16),
+    # a 1e-3 cluster at 1e6 (the quantisation of the coordinates shows)
+    "far-offset": (1e6 + np.random.default_rng(2).uniform(0, 1e-3, (300, 2)), 0.5),
+    # a line in 2D: the moment conditions across it cannot be met
+    "collinear": (np.c_[np.linspace(0, 1, 200), np.zeros(200)], 1.0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_DEGENERATE))
+def test_default_laplacian_on_degenerate_clouds_is_fast_and_stable(name):
+    # found by fuzzing: the default (positive) Laplacian's active-set NNLS on the n x n normal equations
+    # cost 5 ms to 60 ms a particle when hundreds of particles neighbour each other (30 s for 300
+    # far-offset points, effectively a hang at 2000); the NNLS now works in the m-dimensional dual and
+    # the moment system is scaled by the neighbourhood's extent. Bound: 50x the MSPH build + 0.2 s.
     import time
 
-    pts = 1e6 + np.random.default_rng(1).uniform(0, 1e-6, (150, 2))
+    pts, h = _DEGENERATE[name]
     t0 = time.perf_counter()
-    shsph.Operators(pts, 0.16, on_ill_conditioned="fallback", laplacian="msph")
+    shsph.Operators(pts, h, on_ill_conditioned="fallback", laplacian="msph")
     msph = time.perf_counter() - t0
     t0 = time.perf_counter()
-    shsph.Operators(pts, 0.16, on_ill_conditioned="fallback")
+    ops = shsph.Operators(pts, h, on_ill_conditioned="fallback")
     default = time.perf_counter() - t0
-    assert default < 50 * msph + 0.05, (default, msph)
+    assert default < 50 * msph + 0.2, (default, msph)
+    # still an M-matrix: off-diagonals >= 0, rows summing to zero, finite
+    indptr, indices, data = ops.laplacian_matrix()
+    assert np.isfinite(data).all()
+    rows = np.repeat(np.arange(len(pts)), np.diff(indptr.astype(np.int64)))
+    off = rows != indices
+    assert (data[off] >= 0).all()
+    row_sum = np.bincount(rows, weights=data, minlength=len(pts))
+    row_abs = np.bincount(rows, weights=np.abs(data), minlength=len(pts))
+    assert (np.abs(row_sum) <= 1e-12 * row_abs).all()
+
+
+def test_default_laplacian_scales_to_the_neighbourhood_of_a_tight_cluster():
+    # a cluster 1e-6 h wide is an ordinary random cloud at its own scale: quadratics are reproduced
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 1e-6, (150, 2))
+    ops = shsph.Operators(pts, 0.16, on_ill_conditioned="fallback")
+    lap = ops.laplacian((pts**2).sum(axis=1) / 1e-12)  # exact: 4e12 everywhere
+    exact = ops.diagnostics["laplacian_residual"].to_numpy() < 1e-9
+    assert exact.sum() > 50, exact.sum()
+    np.testing.assert_allclose(lap[exact], 4e12, rtol=1e-6)
 
 
 def test_near_duplicate_tiny_points_give_nan():

@@ -160,7 +160,7 @@ def test_diagnostics_frame():
     pts, dx = jittered_lattice(10, 0.3)
     ops = shsph.Operators(pts, 1.3 * dx)
     diag = ops.diagnostics
-    assert diag.columns == ["particle", "neighbours", "condition_number", "order_used"]
+    assert diag.columns == ["particle", "neighbours", "condition_number", "order_used", "laplacian_residual"]
     assert diag.height == 100
     assert diag["particle"].to_list() == list(range(100))
     assert diag["neighbours"].min() >= 6

@@ -197,9 +197,21 @@ class Operators:
             mask = [bool(x) for x in arr]
         return self._core.stability(mask)
 
+    def laplacian_matrix(
+        self,
+    ) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]:
+        """The Laplacian as CSR arrays ``(indptr, indices, data)``, per m^2:
+        ``scipy.sparse.csr_matrix((data, indices, indptr))`` is the operator that
+        :meth:`laplacian` applies (the diagonal included, in each row's slot of
+        the particle itself)."""
+        return self._core.laplacian_csr()
+
     @property
     def diagnostics(self) -> pl.DataFrame:
-        """Per particle: neighbours (itself included), condition_number, order_used."""
+        """Per particle: neighbours (itself included), condition_number, order_used,
+        laplacian_residual (the default Laplacian's relative moment residual:
+        ~0 where the stencil is exact for quadratics; NaN for ``laplacian="msph"``
+        or without a Laplacian)."""
         d = self._core.diagnostics()
         return pl.DataFrame(
             {
@@ -207,5 +219,6 @@ class Operators:
                 "neighbours": d["neighbours"],
                 "condition_number": d["condition_number"],
                 "order_used": d["order_used"],
+                "laplacian_residual": self._core.laplacian_residual(),
             }
         )

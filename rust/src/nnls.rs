@@ -1,69 +1,42 @@
 //! Non-negative least squares for the small dense problems of the positive
-//! stencils: minimise `||A w - b||^2 + eps ||D w||^2` subject to `w >= 0`
-//! (Lawson & Hanson's active-set method, on the normal equations, which the
-//! diagonal regularisation `D` keeps positive definite).
+//! stencils: minimise `1/2 ||A w - b||^2 + 1/2 sum_j reg_j w_j^2` subject to
+//! `w >= 0`, with `A` short and wide (m <= 9 moment conditions, n columns:
+//! one per neighbour, up to thousands in a degenerate cloud).
+//!
+//! The regularised problem is strictly convex, and its dual lives in the m
+//! dimensions of the moment conditions, not the n of the weights: with
+//! `lambda = b - A w` (the residual) the optimality conditions are
+//! `w_j = max(0, a_j . lambda) / reg_j`, and lambda minimises the strictly
+//! convex, piecewise quadratic
+//!
+//! ```text
+//!   phi(lambda) = 1/2 |lambda|^2 - b . lambda + 1/2 sum_j max(0, a_j . lambda)^2 / reg_j
+//! ```
+//!
+//! Semismooth Newton with an Armijo line search on `phi` converges from any
+//! start (the Hessian `I + sum_active a_j a_j^T / reg_j` is positive definite),
+//! each iteration costing O(n m^2). The weights are non-negative by
+//! construction even if the iteration is stopped early, so every stencil stays
+//! an M-matrix row. (An active-set Lawson-Hanson on the n x n normal equations
+//! cost milliseconds a particle when hundreds of particles neighbour each other.)
 
-/// Solve; `a` is row-major `m x n`, `reg` the n diagonal entries of `eps D^2`.
-/// Returns the weights and the residual `||A w - b||`.
+/// Most moment conditions handled (3D: 3 first + 6 second moments).
+const M: usize = 9;
+
+/// Solve; `a` is row-major `m x n`, `reg` the n diagonal penalty weights
+/// (dimensionless, > 0; smaller values are raised to 1e-14). Returns the
+/// weights and the residual `||A w - b||`. For `m > 9` (no caller) the
+/// weights are zero.
 pub fn solve(a: &[f64], m: usize, n: usize, b: &[f64], reg: &[f64]) -> (Vec<f64>, f64) {
-    // Gram matrix Q = A^T A + diag(reg), c = A^T b
-    let mut q = vec![0.0; n * n];
-    let mut c = vec![0.0; n];
-    for r in 0..m {
-        let row = &a[r * n..(r + 1) * n];
-        for i in 0..n {
-            c[i] += row[i] * b[r];
-            for j in 0..n {
-                q[i * n + j] += row[i] * row[j];
-            }
-        }
-    }
-    for i in 0..n {
-        q[i * n + i] += reg[i];
-    }
     let mut w = vec![0.0; n];
-    let mut passive = vec![false; n];
-    let mut z = vec![0.0; n];
-    // Each outer pass frees one variable; a solution needs about as many
-    // positive weights as there are moment conditions (m), so the passes are
-    // capped at 4 m + 24 (not 3 n): a cloud whose particles all neighbour each
-    // other (n in the hundreds) then costs O(m) passes, not O(n).
-    for _outer in 0..(3 * n).min(4 * m + 24) {
-        // gradient of the objective: c - Q w
-        let grad: Vec<f64> = (0..n)
-            .map(|i| c[i] - (0..n).map(|j| q[i * n + j] * w[j]).sum::<f64>())
-            .collect();
-        let scale = grad.iter().fold(0.0f64, |s, g| s.max(g.abs())).max(1e-300);
-        let Some(t) = (0..n)
-            .filter(|&i| !passive[i] && grad[i] > 1e-12 * scale)
-            .max_by(|&x, &y| grad[x].total_cmp(&grad[y]))
-        else {
-            break;
-        };
-        passive[t] = true;
-        for _inner in 0..3 * n {
-            solve_passive(&q, &c, n, &passive, &mut z);
-            if (0..n).all(|i| !passive[i] || z[i] > 0.0) {
-                w.copy_from_slice(&z);
-                break;
-            }
-            // step back to the boundary of the feasible set
-            let mut alpha = 1.0f64;
-            for i in 0..n {
-                if passive[i] && z[i] <= 0.0 {
-                    alpha = alpha.min(w[i] / (w[i] - z[i]));
-                }
-            }
-            for i in 0..n {
-                w[i] += alpha * (z[i] - w[i]);
-                if passive[i] && w[i] <= 1e-300 {
-                    passive[i] = false;
-                    w[i] = 0.0;
-                }
-            }
+    if m <= M && n > 0 {
+        let inv: Vec<f64> = reg.iter().map(|&r| 1.0 / r.max(1e-14)).collect();
+        let lam = dual_minimum(a, m, n, b, &inv);
+        for (j, wj) in w.iter_mut().enumerate() {
+            *wj = inv[j] * dot_col(a, m, n, j, &lam).max(0.0);
         }
     }
-    let residual = (0..m)
+    let residual = (0..m.min(b.len()))
         .map(|r| {
             let v: f64 = (0..n).map(|j| a[r * n + j] * w[j]).sum::<f64>() - b[r];
             v * v
@@ -73,43 +46,128 @@ pub fn solve(a: &[f64], m: usize, n: usize, b: &[f64], reg: &[f64]) -> (Vec<f64>
     (w, residual)
 }
 
-/// Solve Q_PP z_P = c_P by Cholesky; z = 0 off the passive set.
-fn solve_passive(q: &[f64], c: &[f64], n: usize, passive: &[bool], z: &mut [f64]) {
-    let idx: Vec<usize> = (0..n).filter(|&i| passive[i]).collect();
-    let k = idx.len();
-    let mut l = vec![0.0; k * k];
-    for a in 0..k {
-        for b in 0..=a {
-            let mut s = q[idx[a] * n + idx[b]];
-            for p in 0..b {
-                s -= l[a * k + p] * l[b * k + p];
+/// `a_j . lambda` for column j.
+#[inline]
+fn dot_col(a: &[f64], m: usize, n: usize, j: usize, lam: &[f64; M]) -> f64 {
+    (0..m).map(|r| a[r * n + j] * lam[r]).sum()
+}
+
+/// The dual objective `phi` and its gradient at lambda.
+fn phi_and_gradient(
+    a: &[f64],
+    m: usize,
+    n: usize,
+    b: &[f64],
+    inv: &[f64],
+    lam: &[f64; M],
+) -> (f64, [f64; M]) {
+    let mut g = [0.0; M];
+    let mut phi = 0.0;
+    for r in 0..m {
+        g[r] = lam[r] - b[r];
+        phi += 0.5 * lam[r] * lam[r] - b[r] * lam[r];
+    }
+    for j in 0..n {
+        let t = dot_col(a, m, n, j, lam);
+        if t > 0.0 {
+            let wj = inv[j] * t;
+            phi += 0.5 * wj * t;
+            for r in 0..m {
+                g[r] += a[r * n + j] * wj;
             }
-            l[a * k + b] = if a == b {
-                s.max(1e-300).sqrt()
+        }
+    }
+    (phi, g)
+}
+
+/// Minimise `phi` by semismooth Newton from lambda = 0 (where every column
+/// counts as active, so the first step is the unconstrained regularised
+/// least-squares point). Stops at a gradient of 1e-13 |b|, when the line
+/// search can no longer strictly decrease `phi` (round-off: the weights are
+/// recovered from lambda through `1 / reg_j`, up to 1e14, so near the optimum
+/// the gradient is only known to about `eps / min reg`), or after 100 steps.
+fn dual_minimum(a: &[f64], m: usize, n: usize, b: &[f64], inv: &[f64]) -> [f64; M] {
+    let bnorm = b[..m].iter().map(|x| x * x).sum::<f64>().sqrt();
+    let mut lam = [0.0; M];
+    let (mut phi, mut g) = phi_and_gradient(a, m, n, b, inv, &lam);
+    for _ in 0..100 {
+        let gnorm = g[..m].iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(gnorm > 1e-13 * bnorm) {
+            break; // converged (or a non-finite input: stop, weights stay finite or zero)
+        }
+        // Hessian: I + sum over active columns (t >= 0) of a_j a_j^T / reg_j
+        let mut hess = [[0.0; M]; M];
+        for (r, row) in hess.iter_mut().enumerate().take(m) {
+            row[r] = 1.0;
+        }
+        for j in 0..n {
+            if dot_col(a, m, n, j, &lam) >= 0.0 {
+                for p in 0..m {
+                    let ap = a[p * n + j] * inv[j];
+                    for q in 0..=p {
+                        hess[p][q] += ap * a[q * n + j];
+                    }
+                }
+            }
+        }
+        let Some(step) = cholesky_solve(&mut hess, &g, m) else {
+            break;
+        };
+        let slope: f64 = (0..m).map(|r| g[r] * step[r]).sum();
+        let mut t = 1.0;
+        let mut moved = false;
+        while t > 1e-12 {
+            let mut trial = lam;
+            for r in 0..m {
+                trial[r] -= t * step[r];
+            }
+            let (phi_t, g_t) = phi_and_gradient(a, m, n, b, inv, &trial);
+            if phi_t < phi - 1e-4 * t * slope {
+                (lam, phi, g, moved) = (trial, phi_t, g_t, true);
+                break;
+            }
+            t *= 0.5;
+        }
+        if !moved {
+            break; // no decrease left at round-off level
+        }
+    }
+    lam
+}
+
+/// Solve `H x = g` for the symmetric positive definite `H` (lower triangle
+/// given) by Cholesky; `None` if a pivot is not positive (non-finite input).
+fn cholesky_solve(h: &mut [[f64; M]; M], g: &[f64; M], m: usize) -> Option<[f64; M]> {
+    for p in 0..m {
+        for q in 0..=p {
+            let mut s = h[p][q];
+            for k in 0..q {
+                s -= h[p][k] * h[q][k];
+            }
+            if p == q {
+                if !(s > 0.0) {
+                    return None;
+                }
+                h[p][p] = s.sqrt();
             } else {
-                s / l[b * k + b]
-            };
+                h[p][q] = s / h[q][q];
+            }
         }
     }
-    let mut y = vec![0.0; k];
-    for a in 0..k {
-        let mut s = c[idx[a]];
-        for p in 0..a {
-            s -= l[a * k + p] * y[p];
+    let mut x = *g;
+    for p in 0..m {
+        for k in 0..p {
+            x[p] -= h[p][k] * x[k];
         }
-        y[a] = s / l[a * k + a];
+        x[p] /= h[p][p];
     }
-    for a in (0..k).rev() {
-        let mut s = y[a];
-        for p in a + 1..k {
-            s -= l[p * k + a] * y[p];
+    for p in (0..m).rev() {
+        for k in p + 1..m {
+            x[p] -= h[k][p] * x[k];
         }
-        y[a] = s / l[a * k + a];
+        x[p] /= h[p][p];
     }
-    z.fill(0.0);
-    for (a, &i) in idx.iter().enumerate() {
-        z[i] = y[a];
-    }
+    Some(x)
 }
 
 #[cfg(test)]
@@ -130,5 +188,74 @@ mod tests {
         let (w, res) = super::solve(&[1.0], 1, 1, &[-1.0], &[0.0]);
         assert_eq!(w, vec![0.0]);
         assert!((res - 1.0).abs() < 1e-12);
+    }
+
+    /// Optimality of the regularised problem: w >= 0, and no single weight
+    /// moved by +-1e-4 (staying >= 0) lowers `1/2 |A w - b|^2 + 1/2 sum reg w^2`
+    /// by more than 1e-12 (a wrong active set or a gradient of 1e-8 or more
+    /// would; the dual's round-off, a gradient of ~1e-7 at most, gives a
+    /// change of ~1e-11 against the 1e-8 curvature term).
+    fn assert_optimal(a: &[f64], m: usize, n: usize, b: &[f64], reg: &[f64], w: &[f64]) {
+        let f = |w: &[f64]| -> f64 {
+            let r2: f64 = (0..m)
+                .map(|i| ((0..n).map(|j| a[i * n + j] * w[j]).sum::<f64>() - b[i]).powi(2))
+                .sum();
+            0.5 * r2 + 0.5 * (0..n).map(|j| reg[j] * w[j] * w[j]).sum::<f64>()
+        };
+        let f0 = f(w);
+        let mut trial = w.to_vec();
+        for j in 0..n {
+            assert!(w[j] >= 0.0);
+            for delta in [1e-4, -1e-4] {
+                if w[j] + delta < 0.0 {
+                    continue;
+                }
+                trial[j] = w[j] + delta;
+                assert!(
+                    f(&trial) > f0 - 1e-12,
+                    "column {j}, step {delta}: {} < {f0}",
+                    f(&trial)
+                );
+                trial[j] = w[j];
+            }
+        }
+    }
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn random_wide_problems_meet_the_optimality_conditions() {
+        // one-sided (infeasible) and two-sided (feasible) stencil-like systems,
+        // from 3 to 600 columns
+        let mut seed = 7;
+        for &(n, one_sided) in &[
+            (3, false),
+            (12, true),
+            (40, false),
+            (150, true),
+            (600, false),
+        ] {
+            let m = 5;
+            let mut a = vec![0.0; m * n];
+            for j in 0..n {
+                let x = 2.0 * lcg(&mut seed) - if one_sided { 0.0 } else { 1.0 };
+                let y = 2.0 * lcg(&mut seed) - 1.0;
+                for (r, v) in [x, y, x * x, x * y, y * y].into_iter().enumerate() {
+                    a[r * n + j] = v;
+                }
+            }
+            let b = [0.0, 0.0, 2.0, 0.0, 2.0];
+            let reg: Vec<f64> = (0..n)
+                .map(|_| 1e-11 * (1.0 + 100.0 * lcg(&mut seed)))
+                .collect();
+            let (w, res) = super::solve(&a, m, n, &b, &reg);
+            assert_optimal(&a, m, n, &b, &reg, &w);
+            assert!(res.is_finite());
+        }
     }
 }

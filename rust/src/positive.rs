@@ -73,6 +73,26 @@ pub fn laplacian_weights<const D: usize>(
     if n == 0 {
         return f64::INFINITY;
     }
+    // Length scale of the moment system: h, or the neighbourhood's own extent
+    // where that is smaller (a cluster far tighter than h). The exactly
+    // consistent stencil does not depend on this scale, but the conditioning
+    // of the dual Newton and the penalty's weight against the moment residual
+    // do: in h units a 1e-6 h cluster has moments of 1e-12 and the stencil
+    // would be lost to the penalty. Floored at 1e-6 h, below which a
+    // neighbourhood is degenerate and its weights (~ 1 / extent^2) would
+    // overflow; there the regularised least-squares point is taken.
+    let extent = cols
+        .iter()
+        .map(|(_, s)| s.iter().map(|x| x * x).sum::<f64>())
+        .fold(0.0f64, f64::max)
+        .sqrt();
+    let shrink = extent.clamp(1e-6, 1.0);
+    let ell = h * shrink;
+    if shrink < 1.0 {
+        for (_, s) in cols.iter_mut() {
+            s.iter_mut().for_each(|x| *x /= shrink);
+        }
+    }
     let m = D + D * (D + 1) / 2;
     let mut a = vec![0.0; m * n];
     let mut b = vec![0.0; m];
@@ -89,13 +109,13 @@ pub fn laplacian_weights<const D: usize>(
                 row += 1;
             }
         }
-        let q2: f64 = s.iter().map(|x| x * x).sum();
+        let q2: f64 = s.iter().map(|x| x * x).sum::<f64>() * shrink * shrink;
         let w = kernel.radial_q2(q2).0 / kernel.radial_q2(0.0).0;
         reg[c] = PENALTY / (w + 1e-2).powi(2);
     }
-    // right-hand sides (scaled by h^2)
+    // right-hand sides (scaled by ell^2)
     if axi && !on_axis {
-        b[0] = h / r_i;
+        b[0] = ell / r_i;
     }
     let mut row = D;
     for p in 0..D {
@@ -113,10 +133,10 @@ pub fn laplacian_weights<const D: usize>(
         Some(w) => (w, 0.0),
         None => nnls::solve(&a, m, n, &b, &reg),
     };
-    let inv_h2 = 1.0 / (h * h);
+    let inv_ell2 = 1.0 / (ell * ell);
     let mut diag = 0.0;
     for (c, (slot, _)) in cols.iter().enumerate() {
-        let wij = w[c] * inv_h2;
+        let wij = w[c] * inv_ell2;
         out[*slot] += wij;
         diag -= wij;
     }
