@@ -306,15 +306,6 @@ def test_random_heat_problems(n, dim, junk, reaction, integrator, laplacian):
     x = np.linspace(0.0, 1.0, n) if dim == 1 else np.stack(np.meshgrid(*[np.linspace(0, 1, n)] * 2), -1)
     pts = x if dim == 1 else x.reshape(-1, 2)[: max(1, n * 4)]
     props = {"rho": 1.0, "heat_capacity": 1.0, "conductivity": 1.0, "initial": 1000.0} | junk
-    if integrator in ("backward_euler", "crank_nicolson") and abs(props["conductivity"]) > 1e100:
-        # hangs in BiCGStab (reported): see test_implicit_solve_with_huge_conductivity_hangs
-        props["conductivity"] = 1e100
-    with np.errstate(all="ignore"):
-        alpha = abs(props["conductivity"]) / abs(props["rho"] * props["heat_capacity"] or 1.0)
-    if math.isfinite(props["conductivity"]) and not alpha < 1e90:
-        # the spectrum estimate never returns (reported): see test_stability_with_huge_diffusivity_hangs
-        EXAMPLES["heat_skipped_known_hang"] += 1
-        return
     try:
         problem = HeatProblem(
             points=pts, h=1.3 / max(1, n - 1), area_per_volume=1.0, laplacian=laplacian,
@@ -322,12 +313,8 @@ def test_random_heat_problems(n, dim, junk, reaction, integrator, laplacian):
             **props,
         )  # fmt: skip
         dt: float | str = "auto" if integrator in ("forward_euler", "ssp_rk3") else 1e-3
-        if dt == "auto":
-            stable = float(problem.solver().stability()["stable_dt_explicit"])
-            assert stable > 0
-            if 0.005 / (0.9 * stable) > 20_000:
-                return  # a legitimately stiff problem: too many explicit steps for a fuzz example
-        t, _, _ = problem.solve(0.005, dt=dt, integrator=integrator)
+        # a stiff problem marched explicitly is refused (InputError on dt) beyond max_steps
+        t, _, _ = problem.solve(0.005, dt=dt, integrator=integrator, max_steps=20_000)
     except shsph.ShsphError as exc:
         reached("heat", exc)
         return
@@ -417,13 +404,9 @@ def test_random_solved_temperature_scenes(kind, n, data):
     r = np.linspace(data.draw(st.floats(0.0, 0.03)), 0.035, n)
     z = np.linspace(-0.01, 0.01, max(2, n // 4))
     pts = np.stack(np.meshgrid(r, z), -1).reshape(-1, 2)
-    # no extreme finite conductivities: HeatSolver.stability() hung on one in the large
-    # profile (spectrum::estimate; not isolated yet, reported)
-    conductivity = data.draw(st.one_of(st.floats(0, 100), st.sampled_from([math.nan, math.inf, -1.0, 0.0])))
-    if kind == "solved" and math.isfinite(conductivity) and conductivity > 1e90:
-        # the spectrum estimate never returns (reported): see test_stability_with_huge_diffusivity_hangs
-        EXAMPLES["thermal_skipped_known_hang"] += 1
-        return
+    conductivity = data.draw(
+        st.one_of(st.floats(0, 100), FLOATS, st.sampled_from([math.nan, math.inf, -1.0, 0.0, 1e200]))
+    )
     problem = HeatProblem(
         pts, data.draw(st.floats(1e-4, 1e-2)), 4000.0, 800.0, conductivity, 3103.15, geometry="axisymmetric"
     )

@@ -120,6 +120,23 @@ def test_solved_domain_must_cover_particles():
         shsph.run(base.replace(temperature=SolvedTemperature(problem)))
 
 
+def test_stiff_thermal_cloud_is_refused_before_the_run():
+    # found by fuzzing: with heat_dt=None and a thermal cloud whose stable step is below the scene's dt,
+    # the heat balance was stepped with the scene's dt anyway and blew up (a negative temperature
+    # at step 283); now refused up front, naming dt and the limit
+    base = shsph.cases.centrifugal_thermite(sizes=["dp1"], t_end=0.01, dt=1e-5)
+    pts = lattice(0.0, 0.035, -0.03, 0.03, 1.75e-3)
+    problem = HeatProblem(pts, 3e-3, 4000.0, 800.0, 1e6, 3103.15, geometry="axisymmetric")
+    stable = problem.solver().stability()["stable_dt_explicit"]
+    assert stable < 1e-5
+    with pytest.raises(shsph.InputError, match="thermal cloud's explicit stability limit") as info:
+        shsph.run(base.replace(temperature=SolvedTemperature(problem)))
+    assert info.value.field == "dt"
+    # a scene step within the limit runs
+    res = shsph.run(base.replace(dt=stable / 2, t_end=200 * stable, temperature=SolvedTemperature(problem)))
+    assert res.history["temperature"].is_finite().all()
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [
@@ -159,3 +176,57 @@ def test_stiff_source_stays_bounded():
     s.advance(200, 1e-3)
     assert np.all(np.isfinite(s.temperature()))
     assert s.temperature().max() <= 1500 + 1700 + 1e-6
+
+
+def _rod(n: int = 50) -> HeatProblem:
+    # unit diffusivity, ends held at 1000 K: the excess 700 sin(pi x) decays as exp(-pi^2 t)
+    x = np.linspace(0.0, 1.0, n)
+    fixed = np.zeros(n, dtype=bool)
+    fixed[[0, -1]] = True
+    return HeatProblem(x, 1.3 / (n - 1), 1.0, 1.0, 1.0, 1000.0 + 700.0 * np.sin(np.pi * x), fixed=fixed)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"t_end": 10.0, "max_steps": 1000}, "dt"),  # 38,309 explicit steps
+        ({"t_end": 10.0, "dt": 1.0, "subcycle": True, "max_steps": 1000}, "dt"),  # substeps count too
+        ({"t_end": 1e300, "max_steps": 10**9}, "dt"),  # a step count beyond any budget: refused at once
+        ({"t_end": math.nan}, "t_end"),
+        ({"t_end": -1.0}, "t_end"),
+        ({"t_end": 1.0, "dt": math.inf}, "dt"),
+        ({"t_end": 1.0, "max_steps": 0}, "max_steps"),
+    ],
+)
+def test_solve_refuses_unbounded_or_bad_runs(kwargs, field):
+    # found by fuzzing: solve(dt="auto") on a stiff problem had no bound on its number of steps
+    t_end = kwargs.pop("t_end")
+    with pytest.raises(shsph.InputError) as info:
+        _rod().solve(t_end, **kwargs)
+    assert info.value.field == field
+    if field == "dt" and "max_steps" in kwargs:
+        assert f"max_steps = {kwargs['max_steps']}" in str(info.value)
+
+
+@pytest.mark.parametrize("integrator", ["backward_euler", "crank_nicolson"])
+def test_stiff_problem_within_max_steps_runs_implicitly(integrator):
+    # the refusal's advice works: 10 implicit steps of 1 s. Each step multiplies the sin(pi x) mode by
+    # 1 / (1 + lam) (backward Euler) or (1 - lam / 2) / (1 + lam / 2) (Crank-Nicolson), lam ~ pi^2 (the
+    # discrete eigenvalue is within 5% of it). (Crank-Nicolson used to stop with "BiCGStab did not
+    # converge" at step 9, a breakdown of the iteration, now restarted.)
+    temp, steps, dt = _rod().solve(10.0, dt=1.0, integrator=integrator, max_steps=1000)
+    assert (steps, dt) == (10, 1.0)
+    lam = np.array([0.95, 1.05]) * math.pi**2
+    factor = 1 / (1 + lam) if integrator == "backward_euler" else np.abs((1 - lam / 2) / (1 + lam / 2))
+    assert np.abs(temp - 1000.0).max() < 700.0 * factor.max() ** 10 + 1e-9
+
+
+def test_solve_in_chunks_is_bit_identical_to_one_advance():
+    # solve() marches in chunks of ~2e7 particle-updates so Ctrl-C is seen; the chunks must not change a bit
+    n = 10_000
+    problem = _rod(n)
+    temp, steps, dt = problem.solve(3e-5)
+    assert steps * n > 2 * 20_000_000, steps  # at least two chunk boundaries
+    solver = problem.solver()
+    solver.advance(steps, dt)
+    assert np.array_equal(temp, solver.temperature())

@@ -55,8 +55,9 @@ class IllConditionedError(ShsphError):
 
 
 class NumericalError(ShsphError, ArithmeticError):
-    """A non-finite value appeared during a run: ``step``, ``time`` (s),
-    ``particle`` and ``field`` say where."""
+    """A non-finite value (or a non-physical one, a temperature <= 0 K)
+    appeared during a run: ``step``, ``time`` (s), ``particle`` and ``field``
+    say where."""
 
     def __init__(
         self,

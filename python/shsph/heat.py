@@ -123,19 +123,53 @@ class HeatProblem:
         dt: float | str = "auto",
         integrator: str = "forward_euler",
         subcycle: bool = False,
+        *,
+        max_steps: int = 10_000_000,
     ) -> tuple[npt.NDArray[np.float64], int, float]:
         """March to ``t_end`` (s). ``dt="auto"``: 0.9 of the stable explicit
-        step (explicit integrators only). Returns (temperature, steps, dt used)."""
+        step (explicit integrators only). Returns (temperature, steps, dt used).
+
+        A run that would take more than ``max_steps`` steps (substeps of
+        ``subcycle=True`` included) is refused with an :class:`InputError` on
+        ``dt`` before it starts: a stiff problem marched explicitly (use an
+        implicit integrator with a larger ``dt``). The march runs in chunks of
+        about 2e7 particle-updates, so Ctrl-C stops it within a second
+        (KeyboardInterrupt; the result is discarded)."""
+        if (
+            isinstance(t_end, bool)
+            or not isinstance(t_end, int | float)
+            or not (math.isfinite(t_end) and t_end > 0)
+        ):
+            raise InputError(f"t_end: expected a positive finite number of seconds, got {t_end!r}", "t_end")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+            raise InputError(f"max_steps: expected a positive integer, got {max_steps!r}", "max_steps")
         solver = self.solver()
         if dt == "auto":
             stable = float(solver.stability()["stable_dt_explicit"])
-            steps = max(1, math.ceil(t_end / (0.9 * stable)))
-        elif isinstance(dt, int | float) and not isinstance(dt, bool) and dt > 0:
-            steps = max(1, round(t_end / dt))
+            if not stable > 0:
+                raise InputError(f"dt: 'auto' needs a positive stable explicit step, got {stable}", "dt")
+            count = math.ceil(t_end / (0.9 * stable)) if t_end / (0.9 * stable) < 2**62 else 2**62
+        elif isinstance(dt, int | float) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0:
+            count = round(t_end / dt) if t_end / dt < 2**62 else 2**62
         else:
             raise InputError(f"dt: expected a positive number or 'auto', got {dt!r}", "dt")
+        steps = max(1, count)
         step = t_end / steps
-        solver.advance(steps, step, integrator, subcycle)
+        total = steps if steps > max_steps else steps * solver.substeps(step, integrator, subcycle)
+        if total > max_steps:
+            raise InputError(
+                f"dt: reaching t_end = {t_end:g} s takes {total} steps of {t_end / total:.3e} s, more than "
+                f"max_steps = {max_steps}; use an implicit integrator ('backward_euler', "
+                "'crank_nicolson') with a larger dt, or raise max_steps",
+                "dt",
+            )
+        # chunks of ~2e7 particle-updates: Python sees Ctrl-C between them
+        chunk = max(1, (20_000_000 * steps) // (total * len(np.atleast_1d(np.asarray(self.points)))))
+        done = 0
+        while done < steps:
+            k = min(chunk, steps - done)
+            solver.advance(k, step, integrator, subcycle)
+            done += k
         return solver.temperature(), steps, step
 
     def solver(self) -> _core.HeatSolver:

@@ -233,6 +233,14 @@ def run(
         # run's steps between heat steps means none at all
         ratio = min(dt_heat / scene.dt, scene.steps + 1.0)
         plan["heat_every"] = max(1, int(ratio))
+        if plan["heat_every"] * scene.dt > stable:
+            # the heat solver steps a whole number of scene steps: one is already too long
+            raise InputError(
+                f"dt: the scene's step {scene.dt:e} s exceeds the thermal cloud's explicit stability "
+                f"limit {stable:e} s (the heat balance is stepped every scene step at least); use "
+                f"dt <= {stable:e} s, or a coarser thermal cloud (larger h) or smaller conductivity",
+                "dt",
+            )
     path = None if checkpoint is None else Path(checkpoint)
     fingerprint = _fingerprint(scene, plan)
     saved = None

@@ -39,8 +39,12 @@ pub enum CoreError {
         particles: Vec<usize>,
     },
 
-    /// A non-finite value appeared during a run.
-    #[error("non-finite {field} at step {step} (t = {time:e} s), particle {particle}: {value}")]
+    /// A non-finite value (or a non-physical one: a temperature <= 0 K)
+    /// appeared during a run.
+    #[error(
+        "{kind} {field} at step {step} (t = {time:e} s), particle {particle}: {value}",
+        kind = if .value.is_finite() { "non-physical" } else { "non-finite" }
+    )]
     Numerical {
         step: u64,
         time: f64,

@@ -476,17 +476,25 @@ impl HeatSolver {
         let mut ax = vec![0.0; n];
         apply(&x, &mut ax);
         let mut r: Vec<f64> = (0..n).map(|i| rhs[i] - ax[i]).collect();
-        let r0 = r.clone();
+        let mut r0 = r.clone();
         let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
         let (mut v, mut p) = (vec![0.0; n], vec![0.0; n]);
         let (mut y, mut z, mut s, mut t) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for _ in 0..2000 {
-            if dot(&r, &r).sqrt() <= 1e-12 * bnorm {
+            let rnorm = dot(&r, &r).sqrt();
+            if rnorm <= 1e-12 * bnorm {
                 return Ok(x);
             }
             let rho_new = dot(&r0, &r);
-            if rho_new == 0.0 {
-                break;
+            // breakdown (the shadow residual has become orthogonal to r, or
+            // the last step stalled): restart with the current residual as
+            // the shadow, from the current x
+            if !(rho_new.abs() > 1e-14 * dot(&r0, &r0).sqrt() * rnorm) || omega == 0.0 {
+                r0.copy_from_slice(&r);
+                (rho, alpha, omega) = (1.0, 1.0, 1.0);
+                v.fill(0.0);
+                p.fill(0.0);
+                continue;
             }
             let beta = (rho_new / rho) * (alpha / omega);
             rho = rho_new;
@@ -507,7 +515,7 @@ impl HeatSolver {
                 x[i] += alpha * y[i] + omega * z[i];
                 r[i] = s[i] - omega * t[i];
             }
-            if omega == 0.0 {
+            if !alpha.is_finite() || !omega.is_finite() {
                 break;
             }
         }

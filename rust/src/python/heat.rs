@@ -33,6 +33,46 @@ fn poisoned(py: Python<'_>) -> PyErr {
 }
 
 impl HeatSolver {
+    /// Validate `dt` and the integrator against the checked operator; the
+    /// integrator and the substeps per step.
+    fn plan_step(
+        &self,
+        py: Python<'_>,
+        dt: f64,
+        integrator: &str,
+        subcycle: bool,
+    ) -> PyResult<(Integrator, u64)> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(core_err(
+                py,
+                CoreError::input("dt", format!("value is {dt}; must be > 0")),
+            ));
+        }
+        let integ = Integrator::from_name(integrator).map_err(|e| core_err(py, e))?;
+        let spec = self.check(py)?;
+        let mut sub = 1u64;
+        if integ.is_explicit() {
+            let limit = spec.stable_dt * integ.explicit_factor();
+            if dt > limit {
+                if !subcycle {
+                    return Err(core_err(
+                        py,
+                        CoreError::input(
+                            "dt",
+                            format!(
+                                "{dt:e} s exceeds the explicit stability limit {limit:.6e} s of \
+                                 this operator; use dt <= {limit:.6e}, subcycle=True, or an implicit \
+                                 integrator (\"backward_euler\", \"crank_nicolson\")"
+                            ),
+                        ),
+                    ));
+                }
+                sub = (dt / (0.95 * limit)).ceil() as u64;
+            }
+        }
+        Ok((integ, sub))
+    }
+
     /// The stability check (cached): raises UnstableOperatorError for an
     /// operator with a growing mode; returns its spectrum estimate.
     fn check(&self, py: Python<'_>) -> PyResult<Spectrum> {
@@ -157,34 +197,7 @@ impl HeatSolver {
         threads: Option<usize>,
     ) -> PyResult<u64> {
         let pool = super::operators::thread_pool(threads).map_err(|e| core_err(py, e))?;
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(core_err(
-                py,
-                CoreError::input("dt", format!("value is {dt}; must be > 0")),
-            ));
-        }
-        let integ = Integrator::from_name(integrator).map_err(|e| core_err(py, e))?;
-        let spec = self.check(py)?;
-        let mut sub = 1u64;
-        if integ.is_explicit() {
-            let limit = spec.stable_dt * integ.explicit_factor();
-            if dt > limit {
-                if !subcycle {
-                    return Err(core_err(
-                        py,
-                        CoreError::input(
-                            "dt",
-                            format!(
-                                "{dt:e} s exceeds the explicit stability limit {limit:.6e} s of \
-                                 this operator; use dt <= {limit:.6e}, subcycle=True, or an implicit \
-                                 integrator (\"backward_euler\", \"crank_nicolson\")"
-                            ),
-                        ),
-                    ));
-                }
-                sub = (dt / (0.95 * limit)).ceil() as u64;
-            }
-        }
+        let (integ, sub) = self.plan_step(py, dt, integrator, subcycle)?;
         let mut guard = self.inner.lock().map_err(|_| poisoned(py))?;
         let solver: &mut Core = &mut guard;
         detached(py, pool.as_deref(), move || {
@@ -195,6 +208,14 @@ impl HeatSolver {
             solver.advance(integ, dt / sub as f64, total)?;
             Ok(sub)
         })
+    }
+
+    /// The number of substeps that `advance` would split each step of `dt`
+    /// seconds into (1 unless `subcycle` and `dt` exceeds the explicit limit),
+    /// with the same checks and errors, without stepping.
+    #[pyo3(signature = (dt, integrator="forward_euler", subcycle=false))]
+    fn substeps(&self, py: Python<'_>, dt: f64, integrator: &str, subcycle: bool) -> PyResult<u64> {
+        Ok(self.plan_step(py, dt, integrator, subcycle)?.1)
     }
 
     /// The stability check's figures: max_real_eigenvalue, spectral_radius,
