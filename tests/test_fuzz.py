@@ -546,3 +546,32 @@ def test_stability_with_huge_diffusivity_hangs():
         proc.communicate()
         raise AssertionError("still running after 5 s") from None
     assert proc.returncode == 0
+
+
+def test_stability_of_a_sparse_axisymmetric_cloud_returns():
+    # found by the large fuzz profile: nalgebra's uncapped QR iteration never returned on the Arnoldi
+    # matrix of this (finite, ordinary-looking) thermal cloud; the iteration is now capped, with the
+    # Gershgorin bounds standing in if it does not converge
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from shsph.heat import HeatProblem\n"
+        "r = np.linspace(0.0299, 0.035, 17); z = np.linspace(-0.01, 0.01, 4)\n"
+        "pts = np.stack(np.meshgrid(r, z), -1).reshape(-1, 2)\n"
+        "p = HeatProblem(pts, 2e-3, 4000.0, 800.0, 18.525549079982344, 3103.15, geometry='axisymmetric')\n"
+        "s = p.solver().stability()\n"
+        "print(s['stable_dt_explicit'], s['max_real_eigenvalue'])\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError("the stability estimate did not return in 10 s") from None
+    assert proc.returncode == 0
+    dt, max_real = (float(x) for x in out.split())
+    assert 0 < dt < math.inf
+    assert max_real <= 1e-9 / dt  # the default operator is an M-matrix: no growing mode

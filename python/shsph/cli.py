@@ -80,7 +80,13 @@ def _parser() -> argparse.ArgumentParser:
     spd.add_argument("--skip", default="", help="comma-separated parts to skip: bessel,pysph,paper")
     bsw = which.add_parser("sweep", help="a sweep of short paper scenes on local workers against a loop")
     bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
-    bsw.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    bsw.add_argument("--workers", type=int, default=2, help="workers (default 2)")
+    bsw.add_argument(
+        "--executor",
+        default="process,thread",
+        help="comma-separated: process (the default local pool: spawned processes), thread "
+        "(a ThreadPoolExecutor in this process; the solver releases the GIL); default both",
+    )
     bsw.add_argument("--repeats", type=int, default=1)
     bsw.add_argument("--dt", type=float, default=5e-6, help="forward-Euler step, s (default 5e-6: 6e5 steps)")
     bsw.add_argument("--out", type=Path, help="write sweep.csv into this directory")
@@ -280,8 +286,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             elif args.suite == "sweep":
                 from shsph.sweep import overhead_benchmark
 
-                frame = overhead_benchmark(
-                    runs=args.runs, workers=args.workers, repeats=args.repeats, dt=args.dt
+                kinds = [k.strip() for k in args.executor.split(",") if k.strip()]
+                frame = pl.concat(
+                    [
+                        overhead_benchmark(
+                            runs=args.runs, workers=args.workers, repeats=args.repeats, dt=args.dt, executor=k
+                        )
+                        for k in kinds
+                    ]
                 )
                 _show(frame)
                 if args.out is not None:

@@ -777,9 +777,16 @@ def _children_cpu() -> float:
     return use.ru_utime + use.ru_stime
 
 
-def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6) -> pl.DataFrame:
+def overhead_benchmark(
+    runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6, executor: str = "process"
+) -> pl.DataFrame:
     """Sweep ``runs`` short paper scenes on ``workers`` local processes against
     running them one after another (``shsph.run`` in a loop, no files).
+
+    ``executor``: ``"process"`` (the default local pool, :func:`local_pool`:
+    spawned processes that each import shsph, numpy and polars, ~0.6 s of CPU
+    apiece) or ``"thread"`` (a :class:`concurrent.futures.ThreadPoolExecutor`
+    in this process: no start-up; the solver releases the GIL).
 
     The scene: the paper's (29 particles, 3 s) with forward Euler at
     ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
@@ -788,12 +795,17 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: f
     statuses included), speedup, solve_mean_s, overhead_ms (per run,
     ``(parallel_s * workers - sum of the sequential solves) / runs``: all
     the time the workers spent beyond solving, pool start included),
-    worker_overhead_ms (in the worker: task time minus solve, mean), and
+    worker_overhead_ms (in the worker: task time minus solve, mean),
+    worker_solve_mean_s (the solve in a worker, to compare with
+    solve_mean_s), pool_start_s (from the pool's creation to the first run
+    starting in a worker: spawning and importing shsph), and
     the CPU time of both (parent and the reaped workers: pool start,
     imports, writing, scheduling): sequential_cpu_s, parallel_cpu_s,
     cpu_overhead_ms per run, a figure that other load on the machine does
     not inflate. One row per repeat.
     """
+    if executor not in ("process", "thread"):
+        raise InputError(f"executor: expected 'process' or 'thread', got {executor!r}", "executor")
     base = centrifugal_thermite(dt=dt, output_interval=1e-2)
     grid = {"g_level": [200.0 + 2.5 * k for k in range(runs)]}
     rows = []
@@ -810,8 +822,10 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: f
         sequential_cpu = time.process_time() - c0
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
             c0, k0 = time.process_time(), _children_cpu()
-            t0 = time.perf_counter()
-            pool = local_pool(workers)
+            t0, wall0 = time.perf_counter(), time.time()
+            pool: cf.Executor = (
+                local_pool(workers) if executor == "process" else cf.ThreadPoolExecutor(max_workers=workers)
+            )
             try:
                 frame = sweep(base, grid, executor=pool, out=tmp, progress=False)
             finally:
@@ -821,9 +835,11 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: f
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
         inside = [s["task_time"] - s["solve_time"] for s in st]
+        first_start = min(s["finished"] - s["task_time"] for s in st) - wall0
         rows.append(
             {
                 "runs": runs,
+                "executor": executor,
                 "workers": workers,
                 "sequential_s": sequential,
                 "parallel_s": parallel,
@@ -831,6 +847,8 @@ def overhead_benchmark(runs: int = 64, workers: int = 2, repeats: int = 1, dt: f
                 "solve_mean_s": sum(solves) / runs,
                 "overhead_ms": 1e3 * (parallel * workers - sum(solves)) / runs,
                 "worker_overhead_ms": 1e3 * sum(inside) / len(inside),
+                "worker_solve_mean_s": sum(s["solve_time"] for s in st) / len(st),
+                "pool_start_s": first_start,
                 "sequential_cpu_s": sequential_cpu,
                 "parallel_cpu_s": parallel_cpu,
                 "cpu_overhead_ms": 1e3 * (parallel_cpu - sequential_cpu) / runs,

@@ -12,7 +12,7 @@
 //! reported rightmost real part is the smaller of the Arnoldi estimate and
 //! its bound; the stable step is `min over Ritz values of 2 |Re l| / |l|^2`.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Schur};
 use rayon::prelude::*;
 
 use crate::neighbours::NeighbourList;
@@ -176,15 +176,23 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
         basis.push(wv);
     }
     let h = hess.view((0, 0), (k_used, k_used)).into_owned();
-    // Ritz values of the scaled operator, back in the operator's units (a
-    // non-finite Hessenberg matrix would stall the QR iteration: use the bounds)
-    let ritz: Vec<nalgebra::Complex<f64>> = if h.iter().all(|x| x.is_finite()) {
-        h.complex_eigenvalues().iter().map(|l| l * sigma).collect()
+    // Ritz values of the scaled operator, back in the operator's units. The
+    // QR iteration is capped (nalgebra's uncapped one never returned on some
+    // finite Hessenberg matrices, e.g. a thermal cloud of mostly isolated
+    // particles, and stalls on a non-finite one): without convergence, the
+    // Gershgorin bounds stand in (conservative: a positive real bound is
+    // reported as a possible growing mode).
+    let schur = if h.iter().all(|x| x.is_finite()) {
+        Schur::try_new(h, f64::EPSILON, 200 * k_used.max(1))
     } else {
-        vec![
+        None
+    };
+    let ritz: Vec<nalgebra::Complex<f64>> = match schur {
+        Some(s) => s.complex_eigenvalues().iter().map(|l| l * sigma).collect(),
+        None => vec![
             nalgebra::Complex::new(real_bound, 0.0),
             nalgebra::Complex::new(-radius_bound, 0.0),
-        ]
+        ],
     };
     let mut max_real = f64::NEG_INFINITY;
     let mut radius = 0.0f64;
