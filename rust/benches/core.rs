@@ -57,7 +57,15 @@ fn main() {
                 derivatives: false,
                 ..Default::default()
             };
-            let t_lap = median(|| timed(|| Stencils::build(&pts, 2, &h, None, lap_only).unwrap()).0);
+            let t_lap =
+                median(|| timed(|| Stencils::build(&pts, 2, &h, None, lap_only).unwrap()).0);
+            let msph_only = StencilOptions {
+                derivatives: false,
+                laplacian_form: shsph::operators::LaplacianForm::Msph,
+                ..Default::default()
+            };
+            let t_msph =
+                median(|| timed(|| Stencils::build(&pts, 2, &h, None, msph_only).unwrap()).0);
             let t_all = median(|| {
                 timed(|| Stencils::build(&pts, 2, &h, None, StencilOptions::default()).unwrap()).0
             });
@@ -66,10 +74,12 @@ fn main() {
             let t_apply = median(|| timed(|| ops.laplacian_into(&f, &mut out).unwrap()).0);
             let per = |t: f64| n as f64 / t;
             println!(
-                "threads {threads}: neighbours {:.2e}/s, volumes {:.2e}/s, build(laplacian) {:.2e}/s, \
-                 build(all) {:.2e}/s, apply {:.2e} updates/s, {:.0} B/particle",
+                "threads {threads}: neighbours {:.2e}/s, volumes {:.2e}/s, build(msph laplacian) \
+                 {:.2e}/s, build(default laplacian) {:.2e}/s, build(all) {:.2e}/s, apply {:.2e} \
+                 updates/s, {:.0} B/particle",
                 per(t_nb),
                 per(t_vol),
+                per(t_msph),
                 per(t_lap),
                 per(t_all),
                 per(t_apply),

@@ -108,29 +108,33 @@ impl<const D: usize> Cloud<D> {
     /// Volume estimate V_i = 1 / sum_j W(x_j - x_i, h_i) (the particle number
     /// density's inverse), in m^D.
     pub fn estimate_volumes(&self, kernel: &Kernel, nbrs: &NeighbourList) -> Vec<f64> {
-        (0..self.len())
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|i| {
+        let n = self.len();
+        let mut out = vec![0.0; n];
+        out.par_chunks_mut(1024).enumerate().for_each(|(c, chunk)| {
+            let mut q2 = Vec::new();
+            let mut w = Vec::new();
+            for (k, v) in chunk.iter_mut().enumerate() {
+                let i = c * 1024 + k;
                 let hi = self.h[i];
                 let xi = &self.points[i];
-                let sum: f64 = nbrs
-                    .of(i)
-                    .iter()
-                    .map(|&j| {
-                        let xj = &self.points[j as usize];
-                        let mut q2 = 0.0;
-                        for k in 0..D {
-                            let d = (xj[k] - xi[k]) / hi;
-                            q2 += d * d;
-                        }
-                        kernel.radial_q2(q2).0
-                    })
-                    .sum();
+                q2.clear();
+                q2.extend(nbrs.of(i).iter().map(|&j| {
+                    let xj = &self.points[j as usize];
+                    let mut s = 0.0;
+                    for a in 0..D {
+                        let d = (xj[a] - xi[a]) / hi;
+                        s += d * d;
+                    }
+                    s
+                }));
+                w.resize(q2.len(), 0.0);
+                kernel.values_q2(&q2, &mut w);
                 // sum > 0: i itself contributes f(0) > 0
-                hi.powi(D as i32) / (kernel.sigma() * sum)
-            })
-            .collect()
+                let sum: f64 = w.iter().sum();
+                *v = hi.powi(D as i32) / (kernel.sigma() * sum);
+            }
+        });
+        out
     }
 }
 

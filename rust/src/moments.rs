@@ -98,14 +98,15 @@ fn monomials<const D: usize, const M: usize>(s: &[f64; D]) -> [f64; M] {
     phi
 }
 
-/// Test functions psi_k(s) (unnormalised kernel and its derivatives in s), slot order.
+/// Test functions psi_k(s) (unnormalised kernel and its derivatives in s),
+/// slot order, from the kernel's radial triple `(f, g, dq)` at |s|^2
+/// ([`Kernel::radial_q2`]).
 #[inline]
-fn test_functions<const D: usize, const M: usize>(kernel: &Kernel, s: &[f64; D]) -> [f64; M] {
-    let mut q2 = 0.0;
-    for a in 0..D {
-        q2 += s[a] * s[a];
-    }
-    let (f, g, dq) = kernel.radial_q2(q2);
+fn test_functions<const D: usize, const M: usize>(
+    radial: (f64, f64, f64),
+    s: &[f64; D],
+) -> [f64; M] {
+    let (f, g, dq) = radial;
     let mut psi = [0.0; M];
     psi[0] = f;
     for a in 0..D {
@@ -123,6 +124,14 @@ fn test_functions<const D: usize, const M: usize>(kernel: &Kernel, s: &[f64; D])
         }
     }
     psi
+}
+
+std::thread_local! {
+    /// Per-thread batch buffers of the moment assembly: |s_j|^2 and the
+    /// kernel's radial triple for each neighbour (reused, no allocation per
+    /// particle).
+    static RADIAL: std::cell::RefCell<(Vec<f64>, Vec<(f64, f64, f64)>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 /// Why a particle's system could not be used at the order tried.
@@ -169,27 +178,46 @@ where
     let vol_scale = inv_h.powi(D as i32);
     scratch.clear();
     scratch.resize(count, [0.0; M]);
-    // plain arrays in the hot loop (no bounds checks, no pushes)
-    let mut b = [[0.0f64; M]; M];
-    for (psi_out, &j) in scratch.iter_mut().zip(nb.neighbours) {
+    let offset = |j: u32| {
         let xj = &nb.points[j as usize];
         let mut s = [0.0; D];
         for a in 0..D {
             s[a] = (xj[a] - nb.xi[a]) * inv_h;
         }
-        let v = nb.volumes[j as usize] * vol_scale;
-        let mut psi = test_functions::<D, M>(kernel, &s);
-        for p in psi.iter_mut() {
-            *p *= v;
-        }
-        let phi = monomials::<D, M>(&s);
-        for (row, p) in b.iter_mut().zip(&psi) {
-            for (bkl, f) in row.iter_mut().zip(&phi) {
-                *bkl += p * f;
+        s
+    };
+    // the kernel over the whole neighbourhood first: one batch, whose loop
+    // vectorises (the exp of the revised Gaussian is most of a pair's cost)
+    let mut b = [[0.0f64; M]; M];
+    RADIAL.with_borrow_mut(|(q2, radial)| {
+        q2.clear();
+        q2.extend(nb.neighbours.iter().map(|&j| {
+            let s = offset(j);
+            let mut x = 0.0;
+            for a in 0..D {
+                x += s[a] * s[a];
             }
+            x
+        }));
+        radial.resize(count, (0.0, 0.0, 0.0));
+        kernel.radial_q2_batch(q2, radial);
+        // plain arrays in the hot loop (no bounds checks, no pushes)
+        for ((psi_out, &j), &rad) in scratch.iter_mut().zip(nb.neighbours).zip(radial.iter()) {
+            let s = offset(j);
+            let v = nb.volumes[j as usize] * vol_scale;
+            let mut psi = test_functions::<D, M>(rad, &s);
+            for p in psi.iter_mut() {
+                *p *= v;
+            }
+            let phi = monomials::<D, M>(&s);
+            for (row, p) in b.iter_mut().zip(&psi) {
+                for (bkl, f) in row.iter_mut().zip(&phi) {
+                    *bkl += p * f;
+                }
+            }
+            *psi_out = psi;
         }
-        *psi_out = psi;
-    }
+    });
     let norm_b = norm_1(&b);
     let Some(mut inv) = invert(b) else {
         return Err((Failure::Singular, f64::INFINITY));
