@@ -410,8 +410,11 @@ def _record(key: str, params: Mapping[str, float | str], status: str, error: str
 def _worker_init(threads: int) -> None:
     # Ctrl-C is the parent's to handle: it cancels what is left and keeps what finished
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # the cores shared out between the workers (results are the same for any thread count)
+    # the cores shared out between the workers (results are the same for any thread count);
+    # polars too (its pool starts on first use, after this): a worker writing its Parquet on
+    # every core would slow the other workers' solves
     os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
+    os.environ.setdefault("POLARS_MAX_THREADS", str(threads))
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -673,7 +676,10 @@ def sweep(
             if interrupted:
                 _stop_pool(pool)
             else:
-                pool.shutdown(wait=True)
+                # every result is in (its files were written before its future
+                # resolved): the workers exit on their own, the caller need not
+                # wait for their interpreters to tear down (~0.1 s)
+                pool.shutdown(wait=False)
     frame = _frame(runs, records, kinds)
     if root is not None:
         write_summary(frame, root)
@@ -791,8 +797,9 @@ def overhead_benchmark(
     The scene: the paper's (29 particles, 3 s) with forward Euler at
     ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
     every 10 ms; the grid sweeps g_level.
-    Columns: sequential_s, parallel_s (pool start, writing histories and
-    statuses included), speedup, solve_mean_s, overhead_ms (per run,
+    Columns: sequential_s, parallel_s (until ``sweep`` returns: pool start,
+    writing histories and statuses, the summary included; the workers' exit
+    after it is not), speedup, solve_mean_s, overhead_ms (per run,
     ``(parallel_s * workers - sum of the sequential solves) / runs``: all
     the time the workers spent beyond solving, pool start included),
     worker_overhead_ms (in the worker: task time minus solve, mean),
@@ -828,9 +835,9 @@ def overhead_benchmark(
             )
             try:
                 frame = sweep(base, grid, executor=pool, out=tmp, progress=False)
+                parallel = time.perf_counter() - t0  # the results are in hand
             finally:
                 pool.shutdown(wait=True)
-            parallel = time.perf_counter() - t0
             parallel_cpu = time.process_time() - c0 + _children_cpu() - k0
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
