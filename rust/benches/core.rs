@@ -99,7 +99,7 @@ pub fn solve_phases(pts: &[f64], h: f64) {
     let nbrs = cloud.neighbours().unwrap();
     let vols = cloud.estimate_volumes(&kernel, &nbrs);
     let n = cloud.len();
-    let mut scratch = Vec::new();
+    let mut scratch = moments::Scratch::<6>::default();
     let mut out = vec![0.0; 64];
     let t0 = Instant::now();
     let mut acc = 0.0;
@@ -112,7 +112,7 @@ pub fn solve_phases(pts: &[f64], h: f64) {
             volumes: &vols,
         };
         let (c, inv) = moments::solve::<2, 6>(&kernel, &nb, 1e8, &mut scratch).unwrap();
-        moments::combined_into(&inv[3], &scratch, &mut out);
+        moments::combined_into(&inv[3], &scratch.psi, &mut out);
         acc += c + out[0];
     }
     let t_solve = t0.elapsed().as_secs_f64() / n as f64 * 1e9;

@@ -110,33 +110,63 @@ impl<const D: usize> Cloud<D> {
     pub fn estimate_volumes(&self, kernel: &Kernel, nbrs: &NeighbourList) -> Vec<f64> {
         let n = self.len();
         let mut out = vec![0.0; n];
-        out.par_chunks_mut(1024).enumerate().for_each(|(c, chunk)| {
-            let mut q2 = Vec::new();
-            let mut w = Vec::new();
-            for (k, v) in chunk.iter_mut().enumerate() {
-                let i = c * 1024 + k;
-                let hi = self.h[i];
-                let xi = &self.points[i];
-                q2.clear();
-                q2.extend(nbrs.of(i).iter().map(|&j| {
-                    let xj = &self.points[j as usize];
-                    let mut s = 0.0;
-                    for a in 0..D {
-                        let d = (xj[a] - xi[a]) / hi;
-                        s += d * d;
-                    }
-                    s
-                }));
-                w.resize(q2.len(), 0.0);
-                kernel.values_q2(&q2, &mut w);
-                // sum > 0: i itself contributes f(0) > 0
-                let sum: f64 = w.iter().sum();
-                *v = hi.powi(D as i32) / (kernel.sigma() * sum);
-            }
-        });
+        out.par_chunks_mut(VOLUME_CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                #[cfg(target_arch = "x86_64")]
+                if crate::operators::wide_registers() {
+                    // SAFETY: the CPU has AVX2 (checked just above)
+                    return unsafe { self.volumes_avx2(kernel, nbrs, c * VOLUME_CHUNK, chunk) };
+                }
+                self.volumes_into(kernel, nbrs, c * VOLUME_CHUNK, chunk)
+            });
         out
     }
+
+    /// [`Cloud::volumes_into`] compiled for AVX2 (the same bits).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn volumes_avx2(
+        &self,
+        kernel: &Kernel,
+        nbrs: &NeighbourList,
+        first: usize,
+        out: &mut [f64],
+    ) {
+        self.volumes_into(kernel, nbrs, first, out)
+    }
+
+    /// Volumes of particles `first..first + out.len()`; the kernel is
+    /// evaluated per neighbourhood in one batch.
+    #[inline(always)]
+    fn volumes_into(&self, kernel: &Kernel, nbrs: &NeighbourList, first: usize, out: &mut [f64]) {
+        let mut q2 = Vec::new();
+        let mut w = Vec::new();
+        for (k, v) in out.iter_mut().enumerate() {
+            let i = first + k;
+            let hi = self.h[i];
+            let xi = &self.points[i];
+            q2.clear();
+            q2.extend(nbrs.of(i).iter().map(|&j| {
+                let xj = &self.points[j as usize];
+                let mut s = 0.0;
+                for a in 0..D {
+                    let d = (xj[a] - xi[a]) / hi;
+                    s += d * d;
+                }
+                s
+            }));
+            w.resize(q2.len(), 0.0);
+            kernel.values_q2(&q2, &mut w);
+            // sum > 0: i itself contributes f(0) > 0
+            let sum: f64 = w.iter().sum();
+            *v = hi.powi(D as i32) / (kernel.sigma() * sum);
+        }
+    }
 }
+
+/// Particles per parallel work item of the volume estimate.
+const VOLUME_CHUNK: usize = 1024;
 
 /// Validate a positive, finite per-particle array given as one value or N values.
 pub fn broadcast_positive(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>> {

@@ -201,6 +201,7 @@ impl Kernel {
     /// Unnormalised values f(q) for a batch of squared distances q^2 (in h
     /// units), the same bits as `radial_q2(q2).0` one by one; the kernel is
     /// chosen once for the batch, so the loop over it vectorises.
+    #[inline(always)]
     pub fn values_q2(&self, q2: &[f64], out: &mut [f64]) {
         match self.kind {
             KernelKind::RevisedGaussian => {
@@ -219,7 +220,8 @@ impl Kernel {
 
     /// [`Kernel::radial_q2`] for a batch of squared distances (the same
     /// bits); the kernel is chosen once for the batch, so the loop over it
-    /// vectorises.
+    /// vectorises (inlined, so it takes the caller's target features).
+    #[inline(always)]
     pub fn radial_q2_batch(&self, q2: &[f64], out: &mut [(f64, f64, f64)]) {
         match self.kind {
             KernelKind::RevisedGaussian => {

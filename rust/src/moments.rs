@@ -126,12 +126,23 @@ fn test_functions<const D: usize, const M: usize>(
     psi
 }
 
-std::thread_local! {
-    /// Per-thread batch buffers of the moment assembly: |s_j|^2 and the
-    /// kernel's radial triple for each neighbour (reused, no allocation per
-    /// particle).
-    static RADIAL: std::cell::RefCell<(Vec<f64>, Vec<(f64, f64, f64)>)> =
-        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+/// Reusable buffers of the moment assembly (no allocation per particle):
+/// `psi` holds `psi_k(s_j) Vt_j` per neighbour after [`solve`]; the others
+/// are the batch of |s_j|^2 and the kernel's radial triples.
+pub struct Scratch<const M: usize> {
+    pub psi: Vec<[f64; M]>,
+    q2: Vec<f64>,
+    radial: Vec<(f64, f64, f64)>,
+}
+
+impl<const M: usize> Default for Scratch<M> {
+    fn default() -> Self {
+        Self {
+            psi: Vec::new(),
+            q2: Vec::new(),
+            radial: Vec::new(),
+        }
+    }
 }
 
 /// Why a particle's system could not be used at the order tried.
@@ -158,14 +169,14 @@ pub struct Neighbourhood<'a, const D: usize> {
 /// Solve particle i's order-M system. On success returns the condition number
 /// and the inverse with row m scaled by h_i^-|m| (so that
 /// `w^m_j = sum_k inv[m][k] psi_k(s_j) Vt_j` is in physical units), and
-/// leaves `psi_k(s_j) Vt_j` for every neighbour in `scratch`. On failure returns
+/// leaves `psi_k(s_j) Vt_j` for every neighbour in `scratch.psi`. On failure returns
 /// why, with the condition number (infinite when singular or short).
 #[inline(always)]
 pub fn solve<const D: usize, const M: usize>(
     kernel: &Kernel,
     nb: &Neighbourhood<'_, D>,
     max_condition: f64,
-    scratch: &mut Vec<[f64; M]>,
+    scratch: &mut Scratch<M>,
 ) -> std::result::Result<(f64, [[f64; M]; M]), (Failure, f64)>
 where
     Const<M>: DimMin<Const<M>, Output = Const<M>>,
@@ -176,8 +187,13 @@ where
     }
     let inv_h = 1.0 / nb.h;
     let vol_scale = inv_h.powi(D as i32);
-    scratch.clear();
-    scratch.resize(count, [0.0; M]);
+    let Scratch {
+        psi: psi_buf,
+        q2,
+        radial,
+    } = scratch;
+    psi_buf.clear();
+    psi_buf.resize(count, [0.0; M]);
     let offset = |j: u32| {
         let xj = &nb.points[j as usize];
         let mut s = [0.0; D];
@@ -188,36 +204,34 @@ where
     };
     // the kernel over the whole neighbourhood first: one batch, whose loop
     // vectorises (the exp of the revised Gaussian is most of a pair's cost)
-    let mut b = [[0.0f64; M]; M];
-    RADIAL.with_borrow_mut(|(q2, radial)| {
-        q2.clear();
-        q2.extend(nb.neighbours.iter().map(|&j| {
-            let s = offset(j);
-            let mut x = 0.0;
-            for a in 0..D {
-                x += s[a] * s[a];
-            }
-            x
-        }));
-        radial.resize(count, (0.0, 0.0, 0.0));
-        kernel.radial_q2_batch(q2, radial);
-        // plain arrays in the hot loop (no bounds checks, no pushes)
-        for ((psi_out, &j), &rad) in scratch.iter_mut().zip(nb.neighbours).zip(radial.iter()) {
-            let s = offset(j);
-            let v = nb.volumes[j as usize] * vol_scale;
-            let mut psi = test_functions::<D, M>(rad, &s);
-            for p in psi.iter_mut() {
-                *p *= v;
-            }
-            let phi = monomials::<D, M>(&s);
-            for (row, p) in b.iter_mut().zip(&psi) {
-                for (bkl, f) in row.iter_mut().zip(&phi) {
-                    *bkl += p * f;
-                }
-            }
-            *psi_out = psi;
+    q2.clear();
+    q2.extend(nb.neighbours.iter().map(|&j| {
+        let s = offset(j);
+        let mut x = 0.0;
+        for a in 0..D {
+            x += s[a] * s[a];
         }
-    });
+        x
+    }));
+    radial.resize(count, (0.0, 0.0, 0.0));
+    kernel.radial_q2_batch(q2, radial);
+    // plain arrays in the hot loop (no bounds checks, no pushes)
+    let mut b = [[0.0f64; M]; M];
+    for ((psi_out, &j), &rad) in psi_buf.iter_mut().zip(nb.neighbours).zip(radial.iter()) {
+        let s = offset(j);
+        let v = nb.volumes[j as usize] * vol_scale;
+        let mut psi = test_functions::<D, M>(rad, &s);
+        for p in psi.iter_mut() {
+            *p *= v;
+        }
+        let phi = monomials::<D, M>(&s);
+        for (row, p) in b.iter_mut().zip(&psi) {
+            for (bkl, f) in row.iter_mut().zip(&phi) {
+                *bkl += p * f;
+            }
+        }
+        *psi_out = psi;
+    }
     let norm_b = norm_1(&b);
     let Some(mut inv) = invert(b) else {
         return Err((Failure::Singular, f64::INFINITY));

@@ -411,7 +411,7 @@ fn overflowed(values: &[f64], out: &[f64], slots: usize) -> Result<()> {
 /// environment variable `SHSPH_PORTABLE` is unset (set it to force the
 /// portable path, e.g. to check that both give the same bits).
 #[cfg(target_arch = "x86_64")]
-fn wide_registers() -> bool {
+pub(crate) fn wide_registers() -> bool {
     static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *WIDE.get_or_init(|| {
         std::is_x86_feature_detected!("avx2") && std::env::var_os("SHSPH_PORTABLE").is_none()
@@ -470,7 +470,7 @@ impl<const D: usize> Chunk<'_, D> {
             self.options,
         );
         let (first, n) = (self.first, self.n);
-        let mut scratch: Vec<[f64; M]> = Vec::new();
+        let mut scratch = moments::Scratch::<M>::default();
         let mut wbuf: Vec<f64> = Vec::new();
         for (k, i) in (first..(first + CHUNK).min(n)).enumerate() {
             let nb = Neighbourhood {
@@ -527,7 +527,7 @@ fn solve_particle<const D: usize, const M: usize>(
     i: usize,
     w: &mut [f64],
     lap: &mut [f64],
-    scratch: &mut Vec<[f64; M]>,
+    scratch: &mut moments::Scratch<M>,
 ) -> Result<(f64, u8)>
 where
     Const<M>: DimMin<Const<M>, Output = Const<M>>,
@@ -536,11 +536,11 @@ where
     let cond = match moments::solve::<D, M>(kernel, nb, options.max_condition, scratch) {
         Ok((cond, inv)) => {
             if options.derivatives {
-                moments::weights_into(&inv, scratch, w, M);
+                moments::weights_into(&inv, &scratch.psi, w, M);
             }
             if !lap.is_empty() {
                 let c = laplacian_row::<D, M>(options.geometry, nb, &inv);
-                moments::combined_into(&c, scratch, lap);
+                moments::combined_into(&c, &scratch.psi, lap);
             }
             return Ok((cond, order));
         }
@@ -587,10 +587,10 @@ fn solve_lower<const D: usize, const L: usize>(
 where
     Const<L>: DimMin<Const<L>, Output = Const<L>>,
 {
-    let mut scratch: Vec<[f64; L]> = Vec::new();
+    let mut scratch = moments::Scratch::<L>::default();
     match moments::solve::<D, L>(kernel, nb, max_condition, &mut scratch) {
         Ok((_, inv)) => {
-            moments::weights_into(&inv, &scratch, wbuf, stride);
+            moments::weights_into(&inv, &scratch.psi, wbuf, stride);
             true
         }
         Err(_) => false,
