@@ -242,6 +242,8 @@ def _canonical(obj: Any) -> Any:
         digest = hashlib.sha256(a.tobytes()).hexdigest()
         return {"__ndarray__": a.dtype.str, "shape": list(a.shape), "sha256": digest}
     if isinstance(obj, list | tuple):
+        if all(type(v) is float for v in obj):  # the common case (histories, tables), as below but fast
+            return [v if math.isfinite(v) else repr(v) for v in obj]
         return [_canonical(v) for v in obj]
     if isinstance(obj, bool | np.bool_) or obj is None or isinstance(obj, str):
         return obj if not isinstance(obj, np.bool_) else bool(obj)
@@ -415,6 +417,10 @@ def _worker_init(threads: int) -> None:
     # every core would slow the other workers' solves
     os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
     os.environ.setdefault("POLARS_MAX_THREADS", str(threads))
+
+
+def _ready() -> None:
+    """A no-op submitted to each worker of the default pool to start it early."""
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -609,7 +615,23 @@ def sweep(
     summary beside them, and skip the runs already finished (see the module
     docstring). ``progress=None`` shows a bar on a terminal.
     """
-    runs = expand(scene, grid)
+    early: cf.ProcessPoolExecutor | None = None
+    if executor is None and client is None:
+        # start the default pool's workers now: their spawn and imports overlap the expansion
+        try:
+            upper = math.prod(len(v) for v in grid.values())
+        except TypeError:
+            upper = 1  # a malformed grid: expand() names the field
+        size = max(1, min(workers or os.cpu_count() or 1, upper))
+        early = local_pool(size)
+        for _ in range(size):
+            early.submit(_ready)
+    try:
+        runs = expand(scene, grid)
+    except BaseException:
+        if early is not None:
+            early.shutdown(wait=False, cancel_futures=True)
+        raise
     kinds = {column(k): FIELDS[k].kind for k in grid}
     root = Path(out).resolve() if out is not None else None
     records: list[dict[str, Any] | None] = [None] * len(runs)
@@ -633,7 +655,9 @@ def sweep(
     if client is not None and executor is None:
         executor = client.get_executor()
     own = executor is None and bool(todo)
-    pool: cf.Executor | None = local_pool(min(workers or os.cpu_count() or 1, len(todo))) if own else executor
+    if early is not None and not own:
+        early.shutdown(wait=False)  # nothing left to run
+    pool: cf.Executor | None = early if own else executor
     show = progress if progress is not None else sys.stderr.isatty()
     bar = _Bar(bool(show), len(runs))
     failed = 0
