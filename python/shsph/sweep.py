@@ -585,15 +585,34 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
 def local_pool(workers: int | None = None) -> cf.ProcessPoolExecutor:
     """The default executor: ``workers`` (default one per core) spawned
     processes that leave Ctrl-C to the parent, each with its share of the
-    cores for the solver's threads (``RAYON_NUM_THREADS``, unless set)."""
+    cores for the solver's and polars' threads (``RAYON_NUM_THREADS`` and
+    ``POLARS_MAX_THREADS``, unless set). The workers are started at once, so
+    their start-up overlaps whatever the caller does next."""
     cores = os.cpu_count() or 1
     n = max(1, workers if workers is not None else cores)
-    return cf.ProcessPoolExecutor(
+    share = str(max(1, cores // n))
+    pool = cf.ProcessPoolExecutor(
         max_workers=n,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_worker_init,
         initargs=(max(1, cores // n),),
     )
+    # polars sizes its thread pool when imported, which a worker does before its
+    # initializer runs: the variables must be in the environment it is spawned with
+    names = ("RAYON_NUM_THREADS", "POLARS_MAX_THREADS")
+    saved = {k: os.environ.get(k) for k in names}
+    try:
+        for k in names:
+            os.environ.setdefault(k, share)
+        for _ in range(n):  # each submit to a pool short of workers spawns one
+            pool.submit(_ready)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return pool
 
 
 def sweep(
@@ -622,10 +641,7 @@ def sweep(
             upper = math.prod(len(v) for v in grid.values())
         except TypeError:
             upper = 1  # a malformed grid: expand() names the field
-        size = max(1, min(workers or os.cpu_count() or 1, upper))
-        early = local_pool(size)
-        for _ in range(size):
-            early.submit(_ready)
+        early = local_pool(max(1, min(workers or os.cpu_count() or 1, upper)))
     try:
         runs = expand(scene, grid)
     except BaseException:
