@@ -409,14 +409,9 @@ def _record(key: str, params: Mapping[str, float | str], status: str, error: str
     return {"key": key, "params": dict(params), "status": status, "error": error, "groups": []}
 
 
-def _worker_init(threads: int) -> None:
+def _worker_init() -> None:
     # Ctrl-C is the parent's to handle: it cancels what is left and keeps what finished
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # the cores shared out between the workers (results are the same for any thread count);
-    # polars too (its pool starts on first use, after this): a worker writing its Parquet on
-    # every core would slow the other workers' solves
-    os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
-    os.environ.setdefault("POLARS_MAX_THREADS", str(threads))
 
 
 def _ready() -> None:
@@ -592,13 +587,13 @@ def local_pool(workers: int | None = None) -> cf.ProcessPoolExecutor:
     n = max(1, workers if workers is not None else cores)
     share = str(max(1, cores // n))
     pool = cf.ProcessPoolExecutor(
-        max_workers=n,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_worker_init,
-        initargs=(max(1, cores // n),),
+        max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init
     )
-    # polars sizes its thread pool when imported, which a worker does before its
-    # initializer runs: the variables must be in the environment it is spawned with
+    # the cores shared out between the workers (results are the same for any
+    # thread count; a worker writing its Parquet on every core would slow the
+    # others' solves). Polars sizes its thread pool when imported, which a
+    # worker does before its initializer runs: the variables must be in the
+    # environment it is spawned with.
     names = ("RAYON_NUM_THREADS", "POLARS_MAX_THREADS")
     saved = {k: os.environ.get(k) for k in names}
     try:
