@@ -111,6 +111,33 @@ def test_scene_key_is_stable() -> None:
     assert len(scene_key(BASE)) == 64
 
 
+def test_scene_key_fast_path_for_float_lists_is_the_generic_encoding() -> None:
+    from shsph.sweep import _canonical
+
+    values = [1.0, -0.0, 280.0, 1e-300, float("inf"), float("-inf"), float("nan")]
+    assert _canonical(values) == [_canonical(v) for v in values]
+    assert _canonical(tuple(values)) == [_canonical(v) for v in values]
+    mixed = [1.0, 2, True]  # not all floats: the generic path, ints as floats, bools kept
+    assert _canonical(mixed) == [1.0, 2.0, True]
+
+
+def test_local_pool_caps_the_workers_threads_and_restores_the_environment() -> None:
+    # polars sizes its pool at import, before a worker's initializer runs: the caps must be in the
+    # environment the workers are spawned with, and the parent's environment must be left as it was
+    before = {k: os.environ.get(k) for k in ("RAYON_NUM_THREADS", "POLARS_MAX_THREADS")}
+    pool = local_pool(2)
+    try:
+        assert {k: os.environ.get(k) for k in before} == before
+        share = max(1, (os.cpu_count() or 1) // 2)
+        got = [pool.submit(pl.thread_pool_size).result() for _ in range(4)]
+        if before["POLARS_MAX_THREADS"] is None:
+            assert got == [share] * 4
+        env = pool.submit(os.getenv, "RAYON_NUM_THREADS").result()
+        assert env == (before["RAYON_NUM_THREADS"] or str(share))
+    finally:
+        pool.shutdown(wait=True)
+
+
 @pytest.mark.parametrize(
     ("grid", "match"),
     [
