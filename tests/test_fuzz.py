@@ -501,13 +501,27 @@ def test_near_duplicate_tiny_points_give_nan():
     assert d.diagnostics["order_used"].to_list() == [0, 0, 0]
 
 
+def _returns_within(code: str, seconds: float) -> str:
+    """Run ``code`` in a fresh interpreter; its stdout, or fail if it is still running after ``seconds``
+    (a hang in the core cannot be interrupted from inside the test process)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError(f"still running after {seconds} s") from None
+    assert proc.returncode == 0
+    return out
+
+
 def test_implicit_solve_with_huge_conductivity_hangs():
     # found by fuzzing: the spectrum check's QR iteration stalled on an overflowed Hessenberg matrix;
     # the Arnoldi now runs on the operator scaled by its Gershgorin radius; a non-finite estimate
     # is refused
-    import subprocess
-    import sys
-
     code = (
         "import numpy as np\n"
         "from shsph.heat import HeatProblem\n"
@@ -515,22 +529,11 @@ def test_implicit_solve_with_huge_conductivity_hangs():
         "try:\n    p.solve(0.005, dt=1e-3, integrator='backward_euler')\n"
         "except Exception as e:\n    print(type(e).__name__)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    try:
-        out, _ = proc.communicate(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        raise AssertionError("still running after 5 s") from None
-    assert proc.returncode == 0
-    assert "Error" in out
+    assert "Error" in _returns_within(code, 5)
 
 
 def test_stability_with_huge_diffusivity_hangs():
     # found by fuzzing; fixed: the stability estimate is scaled and refuses a non-finite result
-    import subprocess
-    import sys
-
     code = (
         "import numpy as np\n"
         "from shsph.heat import HeatProblem\n"
@@ -538,23 +541,13 @@ def test_stability_with_huge_diffusivity_hangs():
         "try:\n    p.solver().stability()\n"
         "except Exception as e:\n    print(type(e).__name__)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    try:
-        proc.communicate(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        raise AssertionError("still running after 5 s") from None
-    assert proc.returncode == 0
+    _returns_within(code, 5)
 
 
 def test_stability_of_a_sparse_axisymmetric_cloud_returns():
     # found by the large fuzz profile: nalgebra's uncapped QR iteration never returned on the Arnoldi
     # matrix of this (finite, ordinary-looking) thermal cloud; the iteration is now capped, with the
     # Gershgorin bounds standing in if it does not converge
-    import subprocess
-    import sys
-
     code = (
         "import numpy as np\n"
         "from shsph.heat import HeatProblem\n"
@@ -564,14 +557,6 @@ def test_stability_of_a_sparse_axisymmetric_cloud_returns():
         "s = p.solver().stability()\n"
         "print(s['stable_dt_explicit'], s['max_real_eigenvalue'])\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    try:
-        out, _ = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        raise AssertionError("the stability estimate did not return in 10 s") from None
-    assert proc.returncode == 0
-    dt, max_real = (float(x) for x in out.split())
+    dt, max_real = (float(x) for x in _returns_within(code, 10).split())
     assert 0 < dt < math.inf
     assert max_real <= 1e-9 / dt  # the default operator is an M-matrix: no growing mode
