@@ -156,10 +156,10 @@ impl<const D: usize> Cloud<D> {
                 }
                 s
             }));
-            w.resize(q2.len(), 0.0);
-            kernel.values_q2(&q2, &mut w);
+            w.resize(q2.len(), (0.0, 0.0, 0.0));
+            kernel.radial_q2_batch(&q2, &mut w);
             // sum > 0: i itself contributes f(0) > 0
-            let sum: f64 = w.iter().sum();
+            let sum: f64 = w.iter().map(|r| r.0).sum();
             *v = hi.powi(D as i32) / (kernel.sigma() * sum);
         }
     }

@@ -198,26 +198,6 @@ impl Kernel {
         }
     }
 
-    /// Unnormalised values f(q) for a batch of squared distances q^2 (in h
-    /// units), the same bits as `radial_q2(q2).0` one by one; the kernel is
-    /// chosen once for the batch, so the loop over it vectorises.
-    #[inline(always)]
-    pub fn values_q2(&self, q2: &[f64], out: &mut [f64]) {
-        match self.kind {
-            KernelKind::RevisedGaussian => {
-                for (o, &x) in out.iter_mut().zip(q2) {
-                    let f = exp_neg(x.min(SUPPORT * SUPPORT)) - E_MINUS_4;
-                    *o = if x > SUPPORT * SUPPORT { 0.0 } else { f };
-                }
-            }
-            _ => {
-                for (o, &x) in out.iter_mut().zip(q2) {
-                    *o = self.radial_q2(x).0;
-                }
-            }
-        }
-    }
-
     /// [`Kernel::radial_q2`] for a batch of squared distances (the same
     /// bits); the kernel is chosen once for the batch, so the loop over it
     /// vectorises (inlined, so it takes the caller's target features).

@@ -36,7 +36,7 @@ pub fn solve(a: &[f64], m: usize, n: usize, b: &[f64], reg: &[f64]) -> (Vec<f64>
             *wj = inv[j] * dot_col(a, m, n, j, &lam).max(0.0);
         }
     }
-    let residual = (0..m.min(b.len()))
+    let residual = (0..m)
         .map(|r| {
             let v: f64 = (0..n).map(|j| a[r * n + j] * w[j]).sum::<f64>() - b[r];
             v * v
