@@ -116,6 +116,31 @@ pub fn solve_phases(pts: &[f64], h: f64) {
         acc += c + out[0];
     }
     let t_solve = t0.elapsed().as_secs_f64() / n as f64 * 1e9;
+    let mut lanes_scratch: [moments::Scratch<6>; moments::lanes::LANES] = Default::default();
+    let t2 = Instant::now();
+    for g in (0..n).step_by(moments::lanes::LANES) {
+        let nbs: Vec<_> = (g..(g + moments::lanes::LANES).min(n))
+            .map(|i| Neighbourhood {
+                xi: cloud.points[i],
+                h: cloud.h[i],
+                points: &cloud.points,
+                neighbours: nbrs.of(i),
+                volumes: &vols,
+            })
+            .collect();
+        let solved = moments::lanes::solve::<shsph::lane::Portable, 2, 6>(
+            &kernel,
+            &nbs,
+            1e8,
+            &mut lanes_scratch,
+        );
+        for (l, r) in solved.iter().enumerate().take(nbs.len()) {
+            let (c, inv) = r.unwrap();
+            moments::combined_into(&inv[3], &lanes_scratch[l].psi, &mut out);
+            acc += c + out[0];
+        }
+    }
+    let t_lanes = t2.elapsed().as_secs_f64() / n as f64 * 1e9;
     let m = SMatrix::<f64, 6, 6>::from_fn(|i, j| {
         if i == j {
             4.0
@@ -130,5 +155,8 @@ pub fn solve_phases(pts: &[f64], h: f64) {
         acc += mk.lu().try_inverse().unwrap()[(1, 1)];
     }
     let t_lu = t1.elapsed().as_secs_f64() / n as f64 * 1e9;
-    println!("one thread: solve+laplacian {t_solve:.0} ns/particle, of which 6x6 LU inverse {t_lu:.0} ns ({acc:.1})");
+    println!(
+        "one thread (portable): solve+laplacian {t_solve:.0} ns/particle one at a time, \
+         {t_lanes:.0} ns four per lane set; a 6x6 LU inverse {t_lu:.0} ns ({acc:.1})"
+    );
 }

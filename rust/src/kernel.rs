@@ -19,6 +19,7 @@
 //! a 0/0 at the origin (d -> 0 there for all three kernels).
 
 use crate::error::{CoreError, Result};
+use crate::lane::Lane;
 
 /// erf(2), needed by the revised Gaussian's 1D and 3D normalisations.
 const ERF_2: f64 = 0.995_322_265_018_952_7;
@@ -26,17 +27,20 @@ const ERF_2: f64 = 0.995_322_265_018_952_7;
 /// e^-4, the revised Gaussian's offset.
 const E_MINUS_4: f64 = 0.018_315_638_888_734_18;
 
+const LOG2_E: f64 = std::f64::consts::LOG2_E;
+const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+/// 1.5 * 2^52: adding it rounds to the nearest integer
+const ROUND: f64 = 6_755_399_441_055_744.0;
+
 /// e^-x for 0 <= x <= 700, inline and branch-free (the hot loop of the
 /// moment assembly calls it once per pair): Cody-Waite reduction
 /// x = k ln2 + r, |r| <= ln2 / 2, then a degree-13 Taylor polynomial of e^-r
 /// (truncation < 2e-17 relative). Within 2 ulp of `f64::exp` (tested).
 #[inline(always)]
 pub fn exp_neg(x: f64) -> f64 {
-    const LOG2_E: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
-    const ROUND: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: round to nearest
-    let k = (x * LOG2_E + ROUND) - ROUND;
+    let t = x * LOG2_E + ROUND; // = ROUND + k exactly, k an integer: its bits are those of ROUND plus k
+    let k = t - ROUND;
     let r = -((x - k * LN2_HI) - k * LN2_LO); // e^-x = 2^-k e^r, |r| <= 0.35
                                               // Estrin-style evaluation of sum r^n / n!, n = 0..13
     let r2 = r * r;
@@ -52,8 +56,43 @@ pub fn exp_neg(x: f64) -> f64 {
     let p47 = p45 + r2 * p67;
     let p811 = p89 + r2 * p1011;
     let p = (p03 + r4 * p47) + (r4 * r4) * (p811 + r4 * p1213);
-    let scale = f64::from_bits(((1023 - k as i64) as u64) << 52);
+    // 2^-k from k's integer value read off t's bits (not `k as i64`, which
+    // has no packed AVX2 form: this keeps a batch of exp_neg vectorised)
+    let k_int = (t.to_bits() as i64) - (ROUND.to_bits() as i64);
+    let scale = f64::from_bits(((1023 - k_int) as u64) << 52);
     p * scale
+}
+
+/// [`exp_neg`] on four lanes: the same operations, so the same bits per lane.
+#[inline(always)]
+pub fn exp_neg_lanes<L: Lane>(x: L) -> L {
+    #[inline(always)]
+    fn c<L: Lane>(x: f64) -> L {
+        L::splat(x)
+    }
+    let t = x.mul(c(LOG2_E)).add(c(ROUND));
+    let k = t.sub(c(ROUND));
+    let r = x.sub(k.mul(c(LN2_HI))).sub(k.mul(c(LN2_LO))).neg();
+    let r2 = r.mul(r);
+    let r4 = r2.mul(r2);
+    #[inline(always)]
+    fn pair<L: Lane>(r: L, a: f64, b: f64) -> L {
+        L::splat(a).add(r.mul(L::splat(b)))
+    }
+    let p01 = c::<L>(1.0).add(r);
+    let p23 = pair(r, 1.0 / 2.0, 1.0 / 6.0);
+    let p45 = pair(r, 1.0 / 24.0, 1.0 / 120.0);
+    let p67 = pair(r, 1.0 / 720.0, 1.0 / 5040.0);
+    let p89 = pair(r, 1.0 / 40320.0, 1.0 / 362880.0);
+    let p1011 = pair(r, 1.0 / 3628800.0, 1.0 / 39916800.0);
+    let p1213 = pair(r, 1.0 / 479001600.0, 1.0 / 6227020800.0);
+    let p03 = p01.add(r2.mul(p23));
+    let p47 = p45.add(r2.mul(p67));
+    let p811 = p89.add(r2.mul(p1011));
+    let p = p03
+        .add(r4.mul(p47))
+        .add(r4.mul(r4).mul(p811.add(r4.mul(p1213))));
+    p.mul(L::pow2_neg_from_rounded(t, L::splat(ROUND)))
 }
 
 /// The radius of every kernel's support, in units of h.
@@ -218,6 +257,33 @@ impl Kernel {
                 for (o, &x) in out.iter_mut().zip(q2) {
                     *o = self.radial_q2(x);
                 }
+            }
+        }
+    }
+
+    /// [`Kernel::radial_q2`] of four squared distances (the same bits per
+    /// lane), as lane vectors (f, g, c), for [`crate::moments::lanes`].
+    #[inline(always)]
+    pub fn radial_q2_lanes<L: Lane>(&self, q2: L) -> (L, L, L) {
+        match self.kind {
+            KernelKind::RevisedGaussian => {
+                let support = L::splat(SUPPORT * SUPPORT);
+                let e = exp_neg_lanes(q2.min(support));
+                let outside = q2.gt(support);
+                let zero = L::splat(0.0);
+                (
+                    L::select(outside, zero, e.sub(L::splat(E_MINUS_4))),
+                    L::select(outside, zero, L::splat(-2.0).mul(e)),
+                    L::select(outside, zero, L::splat(4.0).mul(e)),
+                )
+            }
+            _ => {
+                let x = q2.to_array();
+                let (mut f, mut g, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+                for l in 0..4 {
+                    (f[l], g[l], c[l]) = self.radial_q2(x[l]);
+                }
+                (L::from_array(f), L::from_array(g), L::from_array(c))
             }
         }
     }

@@ -13,6 +13,7 @@ pub mod conduction;
 pub mod error;
 pub mod heat;
 pub mod kernel;
+pub mod lane;
 pub mod moments;
 pub mod neighbours;
 pub mod nnls;

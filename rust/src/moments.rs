@@ -29,6 +29,8 @@ use nalgebra::{Const, DimMin};
 use crate::error::{CoreError, Result};
 use crate::kernel::Kernel;
 
+pub mod lanes;
+
 /// Number of unknowns of an order-`order` system in `dim` dimensions.
 pub fn system_size(dim: usize, order: usize) -> usize {
     match order {

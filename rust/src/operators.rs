@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use crate::cloud::{broadcast_positive, check_field, Cloud};
 use crate::error::{CoreError, Result};
 use crate::kernel::{Kernel, KernelKind};
+use crate::moments::lanes::{self, LANES};
 use crate::moments::{self, derivative_names, system_size, Failure, Neighbourhood};
 use crate::neighbours::NeighbourList;
 use crate::positive;
@@ -288,7 +289,7 @@ impl Stencils {
                         chunk.solve_avx2::<M>(w_out, l_out, cond_out, order_out, res_out)
                     };
                 }
-                chunk.solve::<M>(w_out, l_out, cond_out, order_out, res_out)
+                chunk.solve::<crate::lane::Portable, M>(w_out, l_out, cond_out, order_out, res_out)
             })
             .collect();
         // the first failure in particle order, whatever the thread count
@@ -430,9 +431,10 @@ struct Chunk<'a, const D: usize> {
 }
 
 impl<const D: usize> Chunk<'_, D> {
-    /// The chunk compiled for AVX2: the same arithmetic in wider registers
-    /// (Rust never fuses or reorders floating-point operations, so the bits
-    /// are those of the portable build).
+    /// The chunk compiled for AVX2, the moment systems of four particles in
+    /// one register's lanes: the same arithmetic per lane (Rust never fuses
+    /// or reorders floating-point operations), so the bits are those of the
+    /// portable build.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn solve_avx2<const M: usize>(
@@ -446,12 +448,13 @@ impl<const D: usize> Chunk<'_, D> {
     where
         Const<M>: DimMin<Const<M>, Output = Const<M>>,
     {
-        self.solve::<M>(w_out, l_out, cond_out, order_out, res_out)
+        self.solve::<crate::lane::Avx, M>(w_out, l_out, cond_out, order_out, res_out)
     }
 
-    /// Solve every particle of the chunk and write its stencils and diagnostics.
+    /// Solve every particle of the chunk, four at a time in the lanes of
+    /// `L`, and write its stencils and diagnostics.
     #[inline(always)]
-    fn solve<const M: usize>(
+    fn solve<L: crate::lane::Lane, const M: usize>(
         &self,
         w_out: &mut [f64],
         l_out: &mut [f64],
@@ -469,78 +472,109 @@ impl<const D: usize> Chunk<'_, D> {
             self.volumes,
             self.options,
         );
-        let (first, n) = (self.first, self.n);
-        let mut scratch = moments::Scratch::<M>::default();
+        let (first, end) = (self.first, (self.first + CHUNK).min(self.n));
+        let positive = options.laplacian_form == LaplacianForm::Positive;
+        let solves = options.derivatives || (options.laplacian && !positive);
+        let mut scratch: [moments::Scratch<M>; LANES] = Default::default();
         let mut wbuf: Vec<f64> = Vec::new();
-        for (k, i) in (first..(first + CHUNK).min(n)).enumerate() {
-            let nb = Neighbourhood {
-                xi: cloud.points[i],
-                h: cloud.h[i],
-                points: &cloud.points,
-                neighbours: nbrs.of(i),
-                volumes: &volumes,
-            };
-            let count = nb.neighbours.len();
-            let row = nbrs.offsets()[i] - nbrs.offsets()[first];
-            let w_i = if options.derivatives {
-                &mut w_out[row * M..(row + count) * M]
+        let neighbourhood = |i: usize| Neighbourhood {
+            xi: cloud.points[i],
+            h: cloud.h[i],
+            points: &cloud.points,
+            neighbours: nbrs.of(i),
+            volumes,
+        };
+        // groups of LANES particles, their moment systems solved together
+        // (each lane has the bits of the one-particle solve)
+        for group in (first..end).step_by(LANES) {
+            let size = (end - group).min(LANES);
+            let nbs: [Neighbourhood<'_, D>; LANES] =
+                std::array::from_fn(|l| neighbourhood(group + l.min(size - 1)));
+            // (no closure here: it would not be compiled for the caller's AVX2)
+            let solved = if solves {
+                Some(lanes::solve::<L, D, M>(
+                    kernel,
+                    &nbs[..size],
+                    options.max_condition,
+                    &mut scratch,
+                ))
             } else {
-                wbuf.clear();
-                wbuf.resize(count * M, 0.0);
-                &mut wbuf[..]
+                None
             };
-            let positive = options.laplacian_form == LaplacianForm::Positive;
-            let l_i: &mut [f64] = if options.laplacian {
-                &mut l_out[row..row + count]
-            } else {
-                &mut []
-            };
-            if options.derivatives || (options.laplacian && !positive) {
-                let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
-                let (c_i, o_i) =
-                    solve_particle::<D, M>(kernel, &nb, &options, i, w_i, msph_lap, &mut scratch)?;
-                cond_out[k] = c_i;
-                order_out[k] = o_i;
-            } else {
-                cond_out[k] = f64::NAN;
-                order_out[k] = options.order as u8;
-            }
-            if options.laplacian && positive {
-                res_out[k] =
-                    positive::laplacian_weights::<D>(kernel, i, &nb, options.geometry, l_i);
+            for (l, nb) in nbs.iter().enumerate().take(size) {
+                let i = group + l;
+                let k = i - first;
+                let count = nb.neighbours.len();
+                let row = nbrs.offsets()[i] - nbrs.offsets()[first];
+                let w_i = if options.derivatives {
+                    &mut w_out[row * M..(row + count) * M]
+                } else {
+                    wbuf.clear();
+                    wbuf.resize(count * M, 0.0);
+                    &mut wbuf[..]
+                };
+                let l_i: &mut [f64] = if options.laplacian {
+                    &mut l_out[row..row + count]
+                } else {
+                    &mut []
+                };
+                if let Some(solved) = &solved {
+                    let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
+                    let (c_i, o_i) = finish_particle::<D, M>(
+                        kernel,
+                        nb,
+                        options,
+                        i,
+                        w_i,
+                        msph_lap,
+                        &scratch[l].psi,
+                        solved[l],
+                    )?;
+                    cond_out[k] = c_i;
+                    order_out[k] = o_i;
+                } else {
+                    cond_out[k] = f64::NAN;
+                    order_out[k] = options.order as u8;
+                }
+                if options.laplacian && positive {
+                    res_out[k] =
+                        positive::laplacian_weights::<D>(kernel, i, nb, options.geometry, l_i);
+                }
             }
         }
         Ok(())
     }
 }
 
-/// Solve particle i at the requested order, falling back when allowed, and
-/// write its derivative weights (`M` per neighbour; only when
-/// `options.derivatives`, else `w` is scratch) and its Laplacian weights (when
-/// `options.laplacian`). Returns (condition number of the requested order, order used).
+/// Particle i from its order-M solve (`solved`, with its `psi_k(s_j) Vt_j`
+/// in `psi`): falling back to lower orders when allowed, write its derivative
+/// weights (`M` per neighbour; only when `options.derivatives`, else `w` is
+/// scratch) and its Laplacian weights (when `options.laplacian`). Returns
+/// (condition number of the requested order, order used).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn solve_particle<const D: usize, const M: usize>(
+fn finish_particle<const D: usize, const M: usize>(
     kernel: &Kernel,
     nb: &Neighbourhood<'_, D>,
     options: &StencilOptions,
     i: usize,
     w: &mut [f64],
     lap: &mut [f64],
-    scratch: &mut moments::Scratch<M>,
+    psi: &[[f64; M]],
+    solved: lanes::Solved<M>,
 ) -> Result<(f64, u8)>
 where
     Const<M>: DimMin<Const<M>, Output = Const<M>>,
 {
     let order = options.order as u8;
-    let cond = match moments::solve::<D, M>(kernel, nb, options.max_condition, scratch) {
+    let cond = match solved {
         Ok((cond, inv)) => {
             if options.derivatives {
-                moments::weights_into(&inv, &scratch.psi, w, M);
+                moments::weights_into(&inv, psi, w, M);
             }
             if !lap.is_empty() {
                 let c = laplacian_row::<D, M>(options.geometry, nb, &inv);
-                moments::combined_into(&c, &scratch.psi, lap);
+                moments::combined_into(&c, psi, lap);
             }
             return Ok((cond, order));
         }

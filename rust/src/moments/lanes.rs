@@ -1,0 +1,467 @@
+//! The moment systems of four particles at once, one particle per SIMD lane.
+//!
+//! [`super::solve`] assembles and inverts one particle's M x M system; its
+//! cost is mostly latency (the pivot search and the divide of each
+//! Gauss-Jordan step wait on the one before) and shuffles (a 6-slot row does
+//! not fill vector registers evenly). Here every quantity is a `[f64; 4]`
+//! (a [`crate::lane::Lane`]) holding the same quantity of four particles, so each arithmetic operation
+//! is one 4-wide instruction on AVX2 (two on SSE2) and the four inversions
+//! overlap.
+//!
+//! The arithmetic per lane is exactly that of [`super::solve`], operation by
+//! operation and in the same order (Rust neither fuses nor reorders
+//! floating-point operations), so every lane returns the bits the one-particle
+//! solve returns; the tests check this on random clouds. A lane whose
+//! particle has fewer neighbours than another's is padded with zero-volume
+//! offsets `s = 0`, whose terms are exactly zero and leave its sums unchanged;
+//! pivoting is per lane, by selects, so no lane's choice affects another.
+
+use super::{Failure, Neighbourhood, Scratch};
+use crate::kernel::Kernel;
+use crate::lane::Lane;
+
+/// Particles per group.
+pub const LANES: usize = 4;
+
+/// What [`solve`] returns for one lane (as [`super::solve`] does).
+pub type Solved<const M: usize> = std::result::Result<(f64, [[f64; M]; M]), (Failure, f64)>;
+
+/// Solve up to four particles' order-M systems (`nbs.len()` <= 4) in the
+/// lanes of `L` ([`crate::lane::Portable`] anywhere, [`crate::lane::Avx`]
+/// only on a CPU with AVX2, from code compiled for it). For each particle,
+/// the result [`super::solve`] would return, with its `psi_k(s_j) Vt_j` left
+/// in `scratch[lane].psi`.
+#[inline(always)]
+pub fn solve<L: Lane, const D: usize, const M: usize>(
+    kernel: &Kernel,
+    nbs: &[Neighbourhood<'_, D>],
+    max_condition: f64,
+    scratch: &mut [Scratch<M>; LANES],
+) -> [Solved<M>; LANES] {
+    debug_assert!(nbs.len() <= LANES && !nbs.is_empty());
+    let used = nbs.len();
+    // per-lane constants; unused lanes copy the last particle's and have no neighbours
+    let mut xi = [[0.0; LANES]; D];
+    let mut inv_h = [1.0; LANES];
+    let mut vol_scale = [1.0; LANES];
+    let mut count = [0usize; LANES];
+    for l in 0..LANES {
+        let nb = &nbs[l.min(used - 1)];
+        for a in 0..D {
+            xi[a][l] = nb.xi[a];
+        }
+        inv_h[l] = 1.0 / nb.h;
+        vol_scale[l] = inv_h[l].powi(D as i32);
+        if l < used {
+            count[l] = nb.neighbours.len();
+        }
+    }
+    let longest = count.iter().copied().max().unwrap_or(0);
+    for (l, s) in scratch.iter_mut().enumerate() {
+        s.psi.clear();
+        s.psi.resize(count[l], [0.0; M]);
+    }
+    let points = nbs[0].points;
+    let volumes = nbs[0].volumes;
+    let lanes: [&[u32]; LANES] =
+        std::array::from_fn(|l| if l < used { nbs[l].neighbours } else { &[] });
+    let zero = L::splat(0.0);
+    let mut b = [[zero; M]; M];
+    for t in 0..longest {
+        // gather each lane's t-th neighbour: offset (units of h) and scaled
+        // volume; a lane with fewer neighbours gets s = 0, v = 0 (zero terms)
+        let mut s = [[0.0; LANES]; D];
+        let mut v = [0.0; LANES];
+        for l in 0..LANES {
+            if let Some(&j) = lanes[l].get(t) {
+                let xj = &points[j as usize];
+                for a in 0..D {
+                    s[a][l] = (xj[a] - xi[a][l]) * inv_h[l];
+                }
+                v[l] = volumes[j as usize] * vol_scale[l];
+            }
+        }
+        let mut s_l = [zero; D];
+        for (x, y) in s_l.iter_mut().zip(s) {
+            *x = L::from_array(y);
+        }
+        let s = s_l;
+        let v = L::from_array(v);
+        let mut q2 = zero;
+        for sa in &s {
+            q2 = q2.add(sa.mul(*sa));
+        }
+        let (f, g, dq) = kernel.radial_q2_lanes(q2);
+        let mut psi = test_functions::<L, D, M>(f, g, dq, &s);
+        for p in psi.iter_mut() {
+            *p = p.mul(v);
+        }
+        let phi = monomials::<L, D, M>(&s);
+        for (row, p) in b.iter_mut().zip(&psi) {
+            for (bkl, fl) in row.iter_mut().zip(&phi) {
+                *bkl = bkl.add(p.mul(*fl));
+            }
+        }
+        let mut psi_a = [[0.0; LANES]; M];
+        for (x, y) in psi_a.iter_mut().zip(psi) {
+            *x = y.to_array();
+        }
+        let psi = psi_a;
+        for (l, sc) in scratch.iter_mut().enumerate() {
+            if t < count[l] {
+                let out = &mut sc.psi[t];
+                for k in 0..M {
+                    out[k] = psi[k][l];
+                }
+            }
+        }
+    }
+    let norm_b = norm_1(&b).to_array();
+    let regular = invert(&mut b).to_array();
+    let norm_inv = norm_1(&b).to_array();
+    let mut inv_lanes = [[[0.0; LANES]; M]; M];
+    for (x, y) in inv_lanes.iter_mut().zip(&b) {
+        for (xx, yy) in x.iter_mut().zip(y) {
+            *xx = yy.to_array();
+        }
+    }
+    std::array::from_fn(|l| {
+        if count[l] < M {
+            return Err((Failure::TooFewNeighbours, f64::INFINITY));
+        }
+        if regular[l].to_bits() != 0 {
+            return Err((Failure::Singular, f64::INFINITY));
+        }
+        let cond = norm_b[l] * norm_inv[l];
+        if !(cond.is_finite() && cond <= max_condition) {
+            return Err((Failure::IllConditioned, cond));
+        }
+        let mut inv = [[0.0; M]; M];
+        for (m, row) in inv.iter_mut().enumerate() {
+            let scale = match m {
+                0 => 1.0,
+                m if m <= D => inv_h[l],
+                _ => inv_h[l] * inv_h[l],
+            };
+            for (x, y) in row.iter_mut().zip(&inv_lanes[m]) {
+                *x = y[l] * scale;
+            }
+        }
+        Ok((cond, inv))
+    })
+}
+
+/// [`super::monomials`], lane-wise.
+#[inline(always)]
+fn monomials<L: Lane, const D: usize, const M: usize>(s: &[L; D]) -> [L; M] {
+    let mut phi = [L::splat(0.0); M];
+    phi[0] = L::splat(1.0);
+    for a in 0..D {
+        phi[1 + a] = s[a];
+    }
+    if M > 1 + D {
+        let mut k = 1 + 2 * D;
+        for a in 0..D {
+            phi[1 + D + a] = L::splat(0.5).mul(s[a]).mul(s[a]);
+            for b in a + 1..D {
+                phi[k] = s[a].mul(s[b]);
+                k += 1;
+            }
+        }
+    }
+    phi
+}
+
+/// [`super::test_functions`], lane-wise.
+#[inline(always)]
+fn test_functions<L: Lane, const D: usize, const M: usize>(
+    f: L,
+    g: L,
+    dq: L,
+    s: &[L; D],
+) -> [L; M] {
+    let mut psi = [L::splat(0.0); M];
+    psi[0] = f;
+    for a in 0..D {
+        psi[1 + a] = g.mul(s[a]);
+    }
+    if M > 1 + D {
+        let mut k = 1 + 2 * D;
+        for a in 0..D {
+            psi[1 + D + a] = g.add(dq.mul(s[a]).mul(s[a]));
+            for b in a + 1..D {
+                psi[k] = dq.mul(s[a]).mul(s[b]);
+                k += 1;
+            }
+        }
+    }
+    psi
+}
+
+/// [`super::norm_1`], lane-wise (NaN propagates).
+#[inline(always)]
+fn norm_1<L: Lane, const M: usize>(a: &[[L; M]; M]) -> L {
+    let mut best = L::splat(0.0);
+    let mut nan = L::splat(0.0);
+    for col in 0..M {
+        let mut s = L::splat(0.0);
+        for row in a {
+            s = s.add(row[col].abs());
+        }
+        nan = nan.or(s.is_nan());
+        best = best.max(s);
+    }
+    L::select(nan, L::splat(f64::NAN), best)
+}
+
+/// [`super::invert`] (Gauss-Jordan, partial row pivoting) of each lane's
+/// matrix in place. Returns a mask: set for a lane whose pivot was exactly
+/// zero or not finite (its matrix is then garbage, where the scalar version
+/// returns None).
+#[inline(always)]
+fn invert<L: Lane, const M: usize>(a: &mut [[L; M]; M]) -> L {
+    let mut bad = L::splat(0.0);
+    let mut perm = [L::splat(0.0); M];
+    for k in 0..M {
+        // the first largest |a[i][k]|, i >= k, per lane (row indices as f64)
+        let mut p = L::splat(k as f64);
+        let mut best = a[k][k].abs();
+        for (i, row) in a.iter().enumerate().skip(k + 1) {
+            let x = row[k].abs();
+            let bigger = x.gt(best);
+            best = L::select(bigger, x, best);
+            p = L::select(bigger, L::splat(i as f64), p);
+        }
+        let singular = best
+            .eq(L::splat(0.0))
+            .or(best.eq(L::splat(f64::INFINITY)))
+            .or(best.is_nan());
+        bad = bad.or(singular);
+        // swap rows k and p in each lane
+        let (head, tail) = a.split_at_mut(k + 1);
+        let rk = &mut head[k];
+        for (off, ri) in tail.iter_mut().enumerate() {
+            let hit = p.eq(L::splat((k + 1 + off) as f64));
+            for (x, y) in rk.iter_mut().zip(ri.iter_mut()) {
+                let (xo, yo) = (*x, *y);
+                *x = L::select(hit, yo, xo);
+                *y = L::select(hit, xo, yo);
+            }
+        }
+        perm[k] = p;
+        let piv = L::splat(1.0).div(a[k][k]);
+        a[k][k] = L::splat(1.0);
+        for x in a[k].iter_mut() {
+            *x = x.mul(piv);
+        }
+        let pivot_row = a[k];
+        for (i, row) in a.iter_mut().enumerate() {
+            if i != k {
+                let f = row[k];
+                row[k] = L::splat(0.0);
+                for (x, y) in row.iter_mut().zip(&pivot_row) {
+                    *x = x.sub(f.mul(*y));
+                }
+            }
+        }
+    }
+    // undo the row swaps as column swaps, last first
+    for k in (0..M).rev() {
+        for c in k + 1..M {
+            let hit = perm[k].eq(L::splat(c as f64));
+            for row in a.iter_mut() {
+                let (xo, yo) = (row[k], row[c]);
+                row[k] = L::select(hit, yo, xo);
+                row[c] = L::select(hit, xo, yo);
+            }
+        }
+    }
+    bad
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{solve, Solved, LANES};
+    use crate::cloud::Cloud;
+    use crate::kernel::{Kernel, KernelKind};
+    use crate::lane::{Lane, Portable};
+    use crate::moments::{self, Neighbourhood, Scratch};
+
+    fn rng(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    fn same<const M: usize>(a: &Solved<M>, b: &Solved<M>) -> bool {
+        match (a, b) {
+            (Ok((ca, ia)), Ok((cb, ib))) => {
+                ca.to_bits() == cb.to_bits()
+                    && ia
+                        .iter()
+                        .flatten()
+                        .zip(ib.iter().flatten())
+                        .all(|(x, y)| x.to_bits() == y.to_bits())
+            }
+            (Err((fa, ca)), Err((fb, cb))) => {
+                fa == fb && (ca.to_bits() == cb.to_bits() || (ca.is_nan() && cb.is_nan()))
+            }
+            _ => false,
+        }
+    }
+
+    /// Every lane returns the one-particle solve's bits (and its psi), on
+    /// jittered clouds with uneven neighbour counts, a few near-singular
+    /// (collinear or clustered) particles, every kernel, 1-3 dimensions and
+    /// both orders, for groups of 1 to 4 particles.
+    fn check<L: Lane, const D: usize, const M: usize>(
+        seed: u64,
+        kind: KernelKind,
+        max_condition: f64,
+    ) -> (usize, usize)
+    where
+        nalgebra::Const<M>: nalgebra::DimMin<nalgebra::Const<M>, Output = nalgebra::Const<M>>,
+    {
+        let mut r = rng(seed);
+        let n = 300;
+        let mut flat = Vec::with_capacity(n * D);
+        for i in 0..n {
+            for a in 0..D {
+                let x = match i % 37 {
+                    0 => 0.5,           // a cluster of coincident-ish points
+                    5 if a > 0 => 0.25, // collinear points
+                    _ => r(),
+                };
+                flat.push(x + 1e-9 * r());
+            }
+        }
+        let base = [0.05, 0.1, 0.22][D - 1];
+        let h: Vec<f64> = (0..n).map(|_| base * (0.7 + 0.6 * r())).collect();
+        let cloud = Cloud::<D>::from_flat(&flat, &h).unwrap();
+        let kernel = Kernel::new(kind, D).unwrap();
+        let nbrs = cloud.neighbours().unwrap();
+        let vols = cloud.estimate_volumes(&kernel, &nbrs);
+        let nb = |i: usize| Neighbourhood {
+            xi: cloud.points[i],
+            h: cloud.h[i],
+            points: &cloud.points,
+            neighbours: nbrs.of(i),
+            volumes: &vols,
+        };
+        let mut lanes_scratch: [Scratch<M>; LANES] = Default::default();
+        let mut one = Scratch::<M>::default();
+        let (mut ok, mut failed) = (0, 0);
+        let mut i = 0;
+        let mut size = 1;
+        while i + size <= n {
+            let nbs: Vec<_> = (i..i + size).map(nb).collect();
+            let got = solve::<L, D, M>(&kernel, &nbs, max_condition, &mut lanes_scratch);
+            for l in 0..size {
+                let want = moments::solve::<D, M>(&kernel, &nbs[l], max_condition, &mut one);
+                assert!(
+                    same(&got[l], &want),
+                    "particle {} (lane {l}): {:?} vs {:?}",
+                    i + l,
+                    got[l].err(),
+                    want.err()
+                );
+                if want.is_ok() {
+                    ok += 1;
+                    let (a, b) = (&lanes_scratch[l].psi, &one.psi);
+                    assert_eq!(a.len(), b.len());
+                    assert!(a
+                        .iter()
+                        .flatten()
+                        .zip(b.iter().flatten())
+                        .all(|(x, y)| x.to_bits() == y.to_bits()));
+                } else {
+                    failed += 1;
+                }
+            }
+            i += size;
+            size = size % LANES + 1;
+        }
+        (ok, failed)
+    }
+
+    fn every_kind_and_order<L: Lane>() {
+        for (seed, kind) in [
+            (1, KernelKind::RevisedGaussian),
+            (2, KernelKind::CubicSpline),
+            (3, KernelKind::WendlandC2),
+        ] {
+            for cap in [1e12, 1e3] {
+                let counts = [
+                    check::<L, 1, 2>(seed, kind, cap),
+                    check::<L, 1, 3>(seed, kind, cap),
+                    check::<L, 2, 3>(seed, kind, cap),
+                    check::<L, 2, 6>(seed, kind, cap),
+                    check::<L, 3, 4>(seed, kind, cap),
+                    check::<L, 3, 10>(seed, kind, cap),
+                ];
+                let ok: usize = counts.iter().map(|c| c.0).sum();
+                let failed: usize = counts.iter().map(|c| c.1).sum();
+                // both outcomes exercised: most solve; the tight cap rejects some
+                assert!(ok > 1000, "{kind:?} cap {cap}: {ok} solved");
+                assert!(
+                    cap > 1e6 || failed > 10,
+                    "{kind:?} cap {cap}: {failed} failed"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_lane_has_the_bits_of_the_one_particle_solve() {
+        every_kind_and_order::<Portable>();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_avx_lane_has_the_bits_of_the_one_particle_solve() {
+        if std::is_x86_feature_detected!("avx2") {
+            every_kind_and_order::<crate::lane::Avx>();
+        } else {
+            eprintln!("no AVX2 on this CPU: the Avx lanes are not run");
+        }
+    }
+
+    #[test]
+    fn lanes_fail_like_the_one_particle_solve() {
+        // too few neighbours and an exactly singular system (all neighbours on a line)
+        let flat = [
+            0.0, 0.0, 0.01, 0.0, 0.02, 0.0, 0.03, 0.0, 0.04, 0.0, 5.0, 5.0,
+        ];
+        let cloud = Cloud::<2>::from_flat(&flat, &[0.02]).unwrap();
+        let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
+        let nbrs = cloud.neighbours().unwrap();
+        let vols = cloud.estimate_volumes(&kernel, &nbrs);
+        let nbs: Vec<_> = [0, 2, 5]
+            .iter()
+            .map(|&i| Neighbourhood {
+                xi: cloud.points[i],
+                h: cloud.h[i],
+                points: &cloud.points,
+                neighbours: nbrs.of(i),
+                volumes: &vols,
+            })
+            .collect();
+        let mut sc: [Scratch<6>; LANES] = Default::default();
+        let got = solve::<Portable, 2, 6>(&kernel, &nbs, 1e12, &mut sc);
+        let mut one = Scratch::<6>::default();
+        for l in 0..3 {
+            let want = moments::solve::<2, 6>(&kernel, &nbs[l], 1e12, &mut one);
+            assert!(want.is_err());
+            assert!(
+                same(&got[l], &want),
+                "lane {l}: {:?} vs {:?}",
+                got[l].err(),
+                want.err()
+            );
+        }
+    }
+}
