@@ -38,6 +38,22 @@ fn main() {
     let h = [1.2 * dx];
     let f: Vec<f64> = (0..n).map(|i| (pts[2 * i] * 3.0).sin()).collect();
     println!("N = {n}");
+    if std::env::args().any(|a| a == "msph") {
+        // only the MSPH-Laplacian build, 2 threads (for a profiler)
+        let t = median(|| {
+            timed(|| {
+                let opts = StencilOptions {
+                    derivatives: false,
+                    laplacian_form: shsph::operators::LaplacianForm::Msph,
+                    ..Default::default()
+                };
+                Stencils::build(&pts, 2, &h, None, opts).unwrap()
+            })
+            .0
+        });
+        println!("build(msph laplacian) {:.2e}/s", n as f64 / t);
+        return;
+    }
     solve_phases(&pts, h[0]);
     if std::env::args().any(|a| a == "solve") {
         return;

@@ -71,18 +71,29 @@ impl NeighbourList {
         self.offsets.len() * std::mem::size_of::<usize>() + self.indices.len() * 4
     }
 
-    /// Assemble from per-chunk (counts, indices) pieces, in chunk order.
+    /// Assemble from per-chunk (counts, indices) pieces, in chunk order (the
+    /// indices are copied in parallel: a serial copy of ~20 N values held
+    /// back the two-thread build).
     fn from_chunks(n: usize, chunks: Vec<(Vec<u32>, Vec<u32>)>) -> Self {
         let nnz = chunks.iter().map(|c| c.1.len()).sum();
         let mut offsets = Vec::with_capacity(n + 1);
-        let mut indices = Vec::with_capacity(nnz);
         offsets.push(0);
-        for (counts, idx) in chunks {
-            for c in counts {
+        for (counts, _) in &chunks {
+            for &c in counts {
                 offsets.push(offsets.last().unwrap() + c as usize);
             }
-            indices.extend_from_slice(&idx);
         }
+        let mut indices = vec![0u32; nnz];
+        let mut pieces = Vec::with_capacity(chunks.len());
+        let mut rest = &mut indices[..];
+        for (_, idx) in &chunks {
+            let (head, tail) = rest.split_at_mut(idx.len());
+            pieces.push((head, &idx[..]));
+            rest = tail;
+        }
+        pieces
+            .into_par_iter()
+            .for_each(|(dst, src)| dst.copy_from_slice(src));
         Self { offsets, indices }
     }
 
@@ -173,6 +184,8 @@ struct Grid<const D: usize> {
     dims: [usize; D],
     /// particle indices sorted by cell (stable: by index within a cell)
     sorted: Vec<u32>,
+    /// their positions, in the same order (the scan reads them in sequence)
+    sorted_points: Vec<[f64; D]>,
     cells: Cells<D>,
 }
 
@@ -230,6 +243,7 @@ impl<const D: usize> Grid<D> {
             cell,
             dims,
             sorted: Vec::new(),
+            sorted_points: Vec::new(),
             cells: Cells::Dense(Vec::new()),
         };
         if dense {
@@ -273,6 +287,7 @@ impl<const D: usize> Grid<D> {
             grid.sorted = keyed.into_iter().map(|k| k.1).collect();
             grid.cells = Cells::Hashed(map);
         }
+        grid.sorted_points = grid.sorted.iter().map(|&j| points[j as usize]).collect();
         Ok(grid)
     }
 
@@ -299,6 +314,8 @@ impl<const D: usize> Grid<D> {
     }
 
     /// Append the neighbours of particle i (within `r` of it) to `out`.
+    /// With a dense table the cells of a row along the first axis are
+    /// consecutive in `sorted`, so each row of the 3^D block is one range.
     fn gather(&self, points: &[[f64; D]], i: usize, r: f64, out: &mut Vec<u32>) {
         let p = &points[i];
         let r2 = r * r;
@@ -309,16 +326,21 @@ impl<const D: usize> Grid<D> {
             lo[k] = c.saturating_sub(1);
             hi[k] = (c + 1).min(self.dims[k] - 1);
         }
-        // odometer over the 3^D block of cells, first axis fastest
+        let dense = matches!(self.cells, Cells::Dense(_));
+        // odometer over the block of cells, first axis fastest (whole rows
+        // at once when dense)
+        let first = usize::from(dense);
         let mut c = lo;
         loop {
-            let (s, e) = self.cell_range(&c);
-            for &j in &self.sorted[s..e] {
-                if j as usize == i || dist2(p, &points[j as usize]) <= r2 {
-                    out.push(j);
-                }
-            }
-            let mut k = 0;
+            let (s, e) = if dense {
+                let mut end = c;
+                end[0] = hi[0];
+                (self.cell_range(&c).0, self.cell_range(&end).1)
+            } else {
+                self.cell_range(&c)
+            };
+            self.scan(p, i, r2, s, e, out);
+            let mut k = first;
             loop {
                 if k == D {
                     return;
@@ -329,6 +351,17 @@ impl<const D: usize> Grid<D> {
                 }
                 c[k] = lo[k];
                 k += 1;
+            }
+        }
+    }
+
+    /// Append the particles `sorted[s..e]` within sqrt(r2) of p (and i
+    /// itself), in order.
+    #[inline]
+    fn scan(&self, p: &[f64; D], i: usize, r2: f64, s: usize, e: usize, out: &mut Vec<u32>) {
+        for (&j, q) in self.sorted[s..e].iter().zip(&self.sorted_points[s..e]) {
+            if dist2(p, q) <= r2 || j as usize == i {
+                out.push(j);
             }
         }
     }
