@@ -9,6 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
 use crate::kernel::{Kernel, SUPPORT};
+use crate::lane::Lane;
 use crate::neighbours::NeighbourList;
 
 /// Largest accepted |coordinate| and smoothing length: their squares and
@@ -118,12 +119,13 @@ impl<const D: usize> Cloud<D> {
                     // SAFETY: the CPU has AVX2 (checked just above)
                     return unsafe { self.volumes_avx2(kernel, nbrs, c * VOLUME_CHUNK, chunk) };
                 }
-                self.volumes_into(kernel, nbrs, c * VOLUME_CHUNK, chunk)
+                self.volumes_into::<crate::lane::Portable>(kernel, nbrs, c * VOLUME_CHUNK, chunk)
             });
         out
     }
 
-    /// [`Cloud::volumes_into`] compiled for AVX2 (the same bits).
+    /// [`Cloud::volumes_into`] compiled for AVX2, four particles per register
+    /// (the same bits).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn volumes_avx2(
@@ -133,34 +135,53 @@ impl<const D: usize> Cloud<D> {
         first: usize,
         out: &mut [f64],
     ) {
-        self.volumes_into(kernel, nbrs, first, out)
+        self.volumes_into::<crate::lane::Avx>(kernel, nbrs, first, out)
     }
 
-    /// Volumes of particles `first..first + out.len()`; the kernel is
-    /// evaluated per neighbourhood in one batch.
+    /// Volumes of particles `first..first + out.len()`, four at a time in the
+    /// lanes of `L`: lane l sums the kernel over its particle's neighbours in
+    /// their order (a lane past its last neighbour adds W = 0 exactly).
     #[inline(always)]
-    fn volumes_into(&self, kernel: &Kernel, nbrs: &NeighbourList, first: usize, out: &mut [f64]) {
-        let mut q2 = Vec::new();
-        let mut w = Vec::new();
-        for (k, v) in out.iter_mut().enumerate() {
-            let i = first + k;
-            let hi = self.h[i];
-            let xi = &self.points[i];
-            q2.clear();
-            q2.extend(nbrs.of(i).iter().map(|&j| {
-                let xj = &self.points[j as usize];
-                let mut s = 0.0;
-                for a in 0..D {
-                    let d = (xj[a] - xi[a]) / hi;
-                    s += d * d;
+    fn volumes_into<L: Lane>(
+        &self,
+        kernel: &Kernel,
+        nbrs: &NeighbourList,
+        first: usize,
+        out: &mut [f64],
+    ) {
+        for (g, group) in out.chunks_mut(4).enumerate() {
+            let i0 = first + 4 * g;
+            let used = group.len();
+            let mut lists: [&[u32]; 4] = [&[]; 4];
+            let mut xi = [[0.0; D]; 4];
+            let mut hi = [1.0; 4];
+            for l in 0..used {
+                lists[l] = nbrs.of(i0 + l);
+                xi[l] = self.points[i0 + l];
+                hi[l] = self.h[i0 + l];
+            }
+            let longest = lists.iter().map(|n| n.len()).max().unwrap_or(0);
+            let mut sum = L::splat(0.0);
+            for t in 0..longest {
+                let mut q2 = [f64::INFINITY; 4];
+                for l in 0..4 {
+                    if let Some(&j) = lists[l].get(t) {
+                        let xj = &self.points[j as usize];
+                        let mut s = 0.0;
+                        for a in 0..D {
+                            let d = (xj[a] - xi[l][a]) / hi[l];
+                            s += d * d;
+                        }
+                        q2[l] = s;
+                    }
                 }
-                s
-            }));
-            w.resize(q2.len(), (0.0, 0.0, 0.0));
-            kernel.radial_q2_batch(&q2, &mut w);
+                sum = sum.add(kernel.radial_q2_lanes(L::from_array(q2)).0);
+            }
             // sum > 0: i itself contributes f(0) > 0
-            let sum: f64 = w.iter().map(|r| r.0).sum();
-            *v = hi.powi(D as i32) / (kernel.sigma() * sum);
+            let sum = sum.to_array();
+            for (l, v) in group.iter_mut().enumerate() {
+                *v = hi[l].powi(D as i32) / (kernel.sigma() * sum[l]);
+            }
         }
     }
 }
@@ -220,4 +241,56 @@ pub fn check_field(field: &str, v: &[f64], n: usize) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cloud;
+    use crate::kernel::{Kernel, KernelKind};
+
+    /// The volumes, four particles per lane set, have the bits of the plain
+    /// per-particle sum `V_i = h^D / (sigma sum_j f(|x_j - x_i|^2 / h^2))` in
+    /// neighbour order, on both code paths, for every kernel.
+    #[test]
+    fn lane_volumes_have_the_bits_of_the_plain_sum() {
+        let mut state = 11u64;
+        let mut r = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let n = 1001; // not a multiple of 4: a partial lane group
+        let flat: Vec<f64> = (0..2 * n).map(|_| r()).collect();
+        let h: Vec<f64> = (0..n).map(|_| 0.03 + 0.04 * r()).collect();
+        let cloud = Cloud::<2>::from_flat(&flat, &h).unwrap();
+        let nbrs = cloud.neighbours().unwrap();
+        for kind in [
+            KernelKind::RevisedGaussian,
+            KernelKind::CubicSpline,
+            KernelKind::WendlandC2,
+        ] {
+            let kernel = Kernel::new(kind, 2).unwrap();
+            let want: Vec<f64> = (0..n)
+                .map(|i| {
+                    let (xi, hi) = (cloud.points[i], cloud.h[i]);
+                    let mut sum = 0.0;
+                    for &j in nbrs.of(i) {
+                        let xj = cloud.points[j as usize];
+                        let q2 = ((xj[0] - xi[0]) / hi).powi(2) + ((xj[1] - xi[1]) / hi).powi(2);
+                        sum += kernel.radial_q2(q2).0;
+                    }
+                    hi.powi(2) / (kernel.sigma() * sum)
+                })
+                .collect();
+            let mut portable = vec![0.0; n];
+            cloud.volumes_into::<crate::lane::Portable>(&kernel, &nbrs, 0, &mut portable);
+            let same = |a: &[f64]| a.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same(&portable), "{kind:?}: portable lanes differ");
+            assert!(
+                same(&cloud.estimate_volumes(&kernel, &nbrs)),
+                "{kind:?}: estimate_volumes differs"
+            );
+        }
+    }
 }

@@ -509,9 +509,11 @@ impl<const D: usize> Chunk<'_, D> {
                 let w_i = if options.derivatives {
                     &mut w_out[row * M..(row + count) * M]
                 } else {
-                    wbuf.clear();
-                    wbuf.resize(count * M, 0.0);
-                    &mut wbuf[..]
+                    // scratch for the fallbacks only, which zero it first
+                    if wbuf.len() < count * M {
+                        wbuf.resize(count * M, 0.0);
+                    }
+                    &mut wbuf[..count * M]
                 };
                 let l_i: &mut [f64] = if options.laplacian {
                     &mut l_out[row..row + count]
