@@ -120,13 +120,7 @@ pub fn solve_phases(pts: &[f64], h: f64) {
     let t0 = Instant::now();
     let mut acc = 0.0;
     for i in 0..n {
-        let nb = Neighbourhood {
-            xi: cloud.points[i],
-            h: cloud.h[i],
-            points: &cloud.points,
-            neighbours: nbrs.of(i),
-            volumes: &vols,
-        };
+        let nb = Neighbourhood::of(&cloud, &nbrs, &vols, i);
         let (c, inv) = moments::solve::<2, 6>(&kernel, &nb, 1e8, &mut scratch).unwrap();
         moments::combined_into(&inv[3], &scratch.psi, &mut out);
         acc += c + out[0];
@@ -136,13 +130,7 @@ pub fn solve_phases(pts: &[f64], h: f64) {
     let t2 = Instant::now();
     for g in (0..n).step_by(moments::lanes::LANES) {
         let nbs: Vec<_> = (g..(g + moments::lanes::LANES).min(n))
-            .map(|i| Neighbourhood {
-                xi: cloud.points[i],
-                h: cloud.h[i],
-                points: &cloud.points,
-                neighbours: nbrs.of(i),
-                volumes: &vols,
-            })
+            .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
             .collect();
         let solved = moments::lanes::solve::<shsph::lane::Portable, 2, 6>(
             &kernel,

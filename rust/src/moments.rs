@@ -26,8 +26,10 @@
 
 use nalgebra::{Const, DimMin};
 
+use crate::cloud::Cloud;
 use crate::error::{CoreError, Result};
 use crate::kernel::Kernel;
+use crate::neighbours::NeighbourList;
 
 pub mod lanes;
 
@@ -166,6 +168,19 @@ pub struct Neighbourhood<'a, const D: usize> {
     pub neighbours: &'a [u32],
     /// volumes V_j (any common scale)
     pub volumes: &'a [f64],
+}
+
+impl<'a, const D: usize> Neighbourhood<'a, D> {
+    /// Particle i's neighbourhood in `cloud` (its neighbours from `nbrs`).
+    pub fn of(cloud: &'a Cloud<D>, nbrs: &'a NeighbourList, volumes: &'a [f64], i: usize) -> Self {
+        Self {
+            xi: cloud.points[i],
+            h: cloud.h[i],
+            points: &cloud.points,
+            neighbours: nbrs.of(i),
+            volumes,
+        }
+    }
 }
 
 /// Solve particle i's order-M system. On success returns the condition number

@@ -477,13 +477,7 @@ impl<const D: usize> Chunk<'_, D> {
         let solves = options.derivatives || (options.laplacian && !positive);
         let mut scratch: [moments::Scratch<M>; LANES] = Default::default();
         let mut wbuf: Vec<f64> = Vec::new();
-        let neighbourhood = |i: usize| Neighbourhood {
-            xi: cloud.points[i],
-            h: cloud.h[i],
-            points: &cloud.points,
-            neighbours: nbrs.of(i),
-            volumes,
-        };
+        let neighbourhood = |i: usize| Neighbourhood::of(cloud, nbrs, volumes, i);
         // groups of LANES particles, their moment systems solved together
         // (each lane has the bits of the one-particle solve)
         for group in (first..end).step_by(LANES) {

@@ -345,13 +345,7 @@ mod tests {
         let kernel = Kernel::new(kind, D).unwrap();
         let nbrs = cloud.neighbours().unwrap();
         let vols = cloud.estimate_volumes(&kernel, &nbrs);
-        let nb = |i: usize| Neighbourhood {
-            xi: cloud.points[i],
-            h: cloud.h[i],
-            points: &cloud.points,
-            neighbours: nbrs.of(i),
-            volumes: &vols,
-        };
+        let nb = |i: usize| Neighbourhood::of(&cloud, &nbrs, &vols, i);
         let mut lanes_scratch: [Scratch<M>; LANES] = Default::default();
         let mut one = Scratch::<M>::default();
         let (mut ok, mut failed) = (0, 0);
@@ -442,13 +436,7 @@ mod tests {
         let vols = cloud.estimate_volumes(&kernel, &nbrs);
         let nbs: Vec<_> = [0, 2, 5]
             .iter()
-            .map(|&i| Neighbourhood {
-                xi: cloud.points[i],
-                h: cloud.h[i],
-                points: &cloud.points,
-                neighbours: nbrs.of(i),
-                volumes: &vols,
-            })
+            .map(|&i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
             .collect();
         let mut sc: [Scratch<6>; LANES] = Default::default();
         let got = solve::<Portable, 2, 6>(&kernel, &nbs, 1e12, &mut sc);
