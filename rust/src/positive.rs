@@ -157,14 +157,15 @@ fn dual_newton(a: &[f64], m: usize, n: usize, b: &[f64], d: &[f64]) -> Option<Ve
     }
     let bnorm = b.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-300);
     let col = |j: usize, r: usize| a[r * n + j];
-    let weights = |lam: &[f64; M]| -> Vec<f64> {
-        (0..n)
-            .map(|j| {
-                let s: f64 = (0..m).map(|r| col(j, r) * lam[r]).sum();
-                d[j] * s.max(0.0)
-            })
-            .collect()
+    // w(lambda), written into a buffer reused by every iteration
+    let weights = |lam: &[f64; M], w: &mut Vec<f64>| {
+        w.clear();
+        w.extend((0..n).map(|j| {
+            let s: f64 = (0..m).map(|r| col(j, r) * lam[r]).sum();
+            d[j] * s.max(0.0)
+        }));
     };
+    let (mut w, mut wt) = (Vec::with_capacity(n), Vec::with_capacity(n));
     let residual = |w: &[f64]| -> [f64; M] {
         let mut f = [0.0; M];
         for r in 0..m {
@@ -185,7 +186,7 @@ fn dual_newton(a: &[f64], m: usize, n: usize, b: &[f64], d: &[f64]) -> Option<Ve
                 }
             }
         }
-        let w = weights(&lam);
+        weights(&lam, &mut w);
         let f = if lam.iter().all(|&x| x == 0.0) {
             let mut f = [0.0; M];
             f[..m].iter_mut().zip(b).for_each(|(x, y)| *x = -y);
@@ -204,7 +205,7 @@ fn dual_newton(a: &[f64], m: usize, n: usize, b: &[f64], d: &[f64]) -> Option<Ve
             for r in 0..m {
                 trial[r] -= t * step[r];
             }
-            let wt = weights(&trial);
+            weights(&trial, &mut wt);
             if norm(&residual(&wt)) < (1.0 - 1e-4 * t) * fn0 || t < 1e-6 {
                 lam = trial;
                 for j in 0..n {
