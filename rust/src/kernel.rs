@@ -57,7 +57,7 @@ pub fn exp_neg(x: f64) -> f64 {
     let p811 = p89 + r2 * p1011;
     let p = (p03 + r4 * p47) + (r4 * r4) * (p811 + r4 * p1213);
     // 2^-k from k's integer value read off t's bits (not `k as i64`, which
-    // has no packed AVX2 form: this keeps a batch of exp_neg vectorised)
+    // has no packed AVX2 form: [`exp_neg_lanes`] does the same in lanes)
     let k_int = (t.to_bits() as i64) - (ROUND.to_bits() as i64);
     let scale = f64::from_bits(((1023 - k_int) as u64) << 52);
     p * scale
@@ -233,30 +233,6 @@ impl Kernel {
                 let q = q2.sqrt();
                 let (f, g, d) = self.profile(q);
                 (f, g, if q2 > 0.0 { d / q2 } else { 0.0 })
-            }
-        }
-    }
-
-    /// [`Kernel::radial_q2`] for a batch of squared distances (the same
-    /// bits); the kernel is chosen once for the batch, so the loop over it
-    /// vectorises (inlined, so it takes the caller's target features).
-    #[inline(always)]
-    pub fn radial_q2_batch(&self, q2: &[f64], out: &mut [(f64, f64, f64)]) {
-        match self.kind {
-            KernelKind::RevisedGaussian => {
-                for (o, &x) in out.iter_mut().zip(q2) {
-                    let e = exp_neg(x.min(SUPPORT * SUPPORT));
-                    *o = if x > SUPPORT * SUPPORT {
-                        (0.0, 0.0, 0.0)
-                    } else {
-                        (e - E_MINUS_4, -2.0 * e, 4.0 * e)
-                    };
-                }
-            }
-            _ => {
-                for (o, &x) in out.iter_mut().zip(q2) {
-                    *o = self.radial_q2(x);
-                }
             }
         }
     }

@@ -130,23 +130,11 @@ fn test_functions<const D: usize, const M: usize>(
     psi
 }
 
-/// Reusable buffers of the moment assembly (no allocation per particle):
-/// `psi` holds `psi_k(s_j) Vt_j` per neighbour after [`solve`]; the others
-/// are the batch of |s_j|^2 and the kernel's radial triples.
+/// Reusable buffer of the moment assembly (no allocation per particle):
+/// `psi` holds `psi_k(s_j) Vt_j` per neighbour after [`solve`].
+#[derive(Default)]
 pub struct Scratch<const M: usize> {
     pub psi: Vec<[f64; M]>,
-    q2: Vec<f64>,
-    radial: Vec<(f64, f64, f64)>,
-}
-
-impl<const M: usize> Default for Scratch<M> {
-    fn default() -> Self {
-        Self {
-            psi: Vec::new(),
-            q2: Vec::new(),
-            radial: Vec::new(),
-        }
-    }
 }
 
 /// Why a particle's system could not be used at the order tried.
@@ -204,40 +192,21 @@ where
     }
     let inv_h = 1.0 / nb.h;
     let vol_scale = inv_h.powi(D as i32);
-    let Scratch {
-        psi: psi_buf,
-        q2,
-        radial,
-    } = scratch;
+    let psi_buf = &mut scratch.psi;
     psi_buf.clear();
     psi_buf.resize(count, [0.0; M]);
-    let offset = |j: u32| {
-        let xj = &nb.points[j as usize];
-        let mut s = [0.0; D];
-        for a in 0..D {
-            s[a] = (xj[a] - nb.xi[a]) * inv_h;
-        }
-        s
-    };
-    // the kernel over the whole neighbourhood first: one batch, whose loop
-    // vectorises (the exp of the revised Gaussian is most of a pair's cost)
-    q2.clear();
-    q2.extend(nb.neighbours.iter().map(|&j| {
-        let s = offset(j);
-        let mut x = 0.0;
-        for a in 0..D {
-            x += s[a] * s[a];
-        }
-        x
-    }));
-    radial.resize(count, (0.0, 0.0, 0.0));
-    kernel.radial_q2_batch(q2, radial);
     // plain arrays in the hot loop (no bounds checks, no pushes)
     let mut b = [[0.0f64; M]; M];
-    for ((psi_out, &j), &rad) in psi_buf.iter_mut().zip(nb.neighbours).zip(radial.iter()) {
-        let s = offset(j);
+    for (psi_out, &j) in psi_buf.iter_mut().zip(nb.neighbours) {
+        let xj = &nb.points[j as usize];
+        let mut s = [0.0; D];
+        let mut q2 = 0.0;
+        for a in 0..D {
+            s[a] = (xj[a] - nb.xi[a]) * inv_h;
+            q2 += s[a] * s[a];
+        }
         let v = nb.volumes[j as usize] * vol_scale;
-        let mut psi = test_functions::<D, M>(rad, &s);
+        let mut psi = test_functions::<D, M>(kernel.radial_q2(q2), &s);
         for p in psi.iter_mut() {
             *p *= v;
         }

@@ -44,7 +44,6 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
     let mut xi = [[0.0; LANES]; D];
     let mut inv_h = [1.0; LANES];
     let mut vol_scale = [1.0; LANES];
-    let mut count = [0usize; LANES];
     for l in 0..LANES {
         let nb = &nbs[l.min(used - 1)];
         for a in 0..D {
@@ -52,10 +51,10 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
         }
         inv_h[l] = 1.0 / nb.h;
         vol_scale[l] = inv_h[l].powi(D as i32);
-        if l < used {
-            count[l] = nb.neighbours.len();
-        }
     }
+    let lanes: [&[u32]; LANES] =
+        std::array::from_fn(|l| if l < used { nbs[l].neighbours } else { &[] });
+    let count = lanes.map(<[u32]>::len);
     let longest = count.iter().copied().max().unwrap_or(0);
     for (l, s) in scratch.iter_mut().enumerate() {
         s.psi.clear();
@@ -63,8 +62,6 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
     }
     let points = nbs[0].points;
     let volumes = nbs[0].volumes;
-    let lanes: [&[u32]; LANES] =
-        std::array::from_fn(|l| if l < used { nbs[l].neighbours } else { &[] });
     let zero = L::splat(0.0);
     let mut b = [[zero; M]; M];
     for t in 0..longest {
