@@ -54,6 +54,10 @@ fn main() {
         println!("build(msph laplacian) {:.2e}/s", n as f64 / t);
         return;
     }
+    if std::env::args().any(|a| a == "step") {
+        step(&pts, side, h[0]);
+        return;
+    }
     solve_phases(&pts, h[0]);
     if std::env::args().any(|a| a == "solve") {
         return;
@@ -102,6 +106,69 @@ fn main() {
                 ops.memory_bytes() as f64 / n as f64
             );
         });
+    }
+}
+
+/// Forward-Euler heat steps (MSPH Laplacian, fixed edges: the speed bench's
+/// case), 1 and 2 threads, 20 steps per timing, alternated to see drift.
+fn step(pts: &[f64], side: usize, h: f64) {
+    use shsph::conduction::ConductionForm;
+    use shsph::heat::{HeatSetup, HeatSolver, Integrator, Losses};
+    let n = side * side;
+    let fixed: Vec<bool> = (0..n)
+        .map(|k| {
+            let (i, j) = (k % side, k / side);
+            i == 0 || j == 0 || i == side - 1 || j == side - 1
+        })
+        .collect();
+    let initial: Vec<f64> = (0..n)
+        .map(|k| {
+            let (x, y) = (pts[2 * k], pts[2 * k + 1]);
+            1.0 + (std::f64::consts::PI * x).sin() * (std::f64::consts::PI * y).sin()
+        })
+        .collect();
+    let setup = HeatSetup {
+        points: pts.to_vec(),
+        dim: 2,
+        h: vec![h],
+        options: StencilOptions {
+            derivatives: false,
+            laplacian_form: shsph::operators::LaplacianForm::Msph,
+            ..Default::default()
+        },
+        form: ConductionForm::Msph,
+        rho: vec![1.0],
+        cp: vec![1.0],
+        conductivity: vec![1.0],
+        initial,
+        conversion: vec![0.0],
+        reaction: None,
+        fixed,
+        area_per_volume: vec![],
+        losses: Losses {
+            h_conv: vec![0.0],
+            emissivity: vec![0.0],
+            ambient: 300.0,
+        },
+    };
+    let mut solver = HeatSolver::new(setup).unwrap();
+    let dt = 0.25 * solver.gershgorin_dt();
+    let steps: u64 = std::env::var("STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    for threads in [1, 2, 1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let t = pool.install(|| {
+            median(|| timed(|| solver.advance(Integrator::ForwardEuler, dt, steps).unwrap()).0)
+        });
+        println!(
+            "threads {threads}: step {:.3e} updates/s",
+            (n as u64 * steps) as f64 / t
+        );
     }
 }
 

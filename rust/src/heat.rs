@@ -100,9 +100,9 @@ pub struct HeatSolver {
     lap: Vec<f64>,
     /// 1 / (rho c_p) per particle, m^3 K / J
     inv_cap: Vec<f64>,
-    /// largest |j - i| in the stencil pattern (decides the two-step kernel)
+    /// largest |j - i| in the stencil pattern (decides the multi-step kernel)
     bandwidth: usize,
-    /// scratch: the next temperatures (fused steps) and the two-step halos
+    /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
     /// scratch: SSP-RK3's stage temperatures and conversions

@@ -11,6 +11,19 @@
 pub trait Lane: Copy {
     fn splat(x: f64) -> Self;
     fn from_array(a: [f64; 4]) -> Self;
+    /// Four consecutive values from `p`.
+    ///
+    /// # Safety
+    /// `p..p + 4` must be readable.
+    unsafe fn load(p: *const f64) -> Self;
+    /// `[*origin.add(idx[0]), ..., *origin.add(idx[3])]` (plain loads).
+    ///
+    /// # Safety
+    /// `idx..idx + 4` must be readable, each `origin + idx[k]` a readable f64
+    /// (the pointer arithmetic wraps: `origin` itself may lie outside the
+    /// data), and every `idx[k] < 2^31` (the AVX gather takes signed 32-bit
+    /// offsets).
+    unsafe fn gather(origin: *const f64, idx: *const u32) -> Self;
     fn to_array(self) -> [f64; 4];
     fn add(self, b: Self) -> Self;
     fn sub(self, b: Self) -> Self;
@@ -69,6 +82,24 @@ impl Lane for Portable {
     #[inline(always)]
     fn from_array(a: [f64; 4]) -> Self {
         Portable(a)
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f64) -> Self {
+        // SAFETY: the caller's
+        Portable(unsafe { std::ptr::read_unaligned(p as *const [f64; 4]) })
+    }
+    #[inline(always)]
+    unsafe fn gather(origin: *const f64, idx: *const u32) -> Self {
+        // SAFETY: the caller's
+        unsafe {
+            let i = std::ptr::read_unaligned(idx as *const [u32; 4]);
+            Portable([
+                *origin.wrapping_add(i[0] as usize),
+                *origin.wrapping_add(i[1] as usize),
+                *origin.wrapping_add(i[2] as usize),
+                *origin.wrapping_add(i[3] as usize),
+            ])
+        }
     }
     #[inline(always)]
     fn to_array(self) -> [f64; 4] {
@@ -167,6 +198,19 @@ mod avx {
             Avx(unsafe { _mm256_loadu_pd(a.as_ptr()) })
         }
         #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            // SAFETY: the caller's
+            Avx(unsafe { _mm256_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn gather(origin: *const f64, idx: *const u32) -> Self {
+            // SAFETY: the caller's (offsets below 2^31, each address readable)
+            Avx(unsafe {
+                let i = _mm_loadu_si128(idx as *const __m128i);
+                _mm256_i32gather_pd::<8>(origin, i)
+            })
+        }
+        #[inline(always)]
         fn to_array(self) -> [f64; 4] {
             let mut a = [0.0; 4];
             unsafe { _mm256_storeu_pd(a.as_mut_ptr(), self.0) };
@@ -232,6 +276,45 @@ mod avx {
                 let e = _mm256_sub_epi64(_mm256_set1_epi64x(1023), k);
                 Avx(_mm256_castsi256_pd(_mm256_slli_epi64::<52>(e)))
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// load and gather read what plain indexing reads, on both lane types;
+    /// the gather's origin may lie before the data (a block's base row).
+    fn check<L: Lane>() {
+        let data: Vec<f64> = (0..64).map(|k| (k as f64).sqrt() - 3.0).collect();
+        let idx: [u32; 4] = [40, 17, 63, 17];
+        // rows base.. of a field held from data[0]: row j at origin + j
+        let base = 10u32;
+        let rows = idx.map(|j| j + base);
+        // SAFETY: data[10..14] exists; origin + rows[k] = data + idx[k], in range
+        let (l, g) = unsafe {
+            let origin = data.as_ptr().wrapping_sub(base as usize);
+            (
+                L::load(data.as_ptr().add(10)),
+                L::gather(origin, rows.as_ptr()),
+            )
+        };
+        assert_eq!(l.to_array(), [data[10], data[11], data[12], data[13]]);
+        assert_eq!(g.to_array(), idx.map(|j| data[j as usize]));
+    }
+
+    #[test]
+    fn load_and_gather_read_the_plain_values() {
+        check::<Portable>();
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx() {
+                check::<Avx>();
+            }
+            // SAFETY: AVX2 checked above
+            unsafe { avx() };
         }
     }
 }

@@ -1,5 +1,5 @@
-//! The fused explicit steps: two forward-Euler steps in one pass give the same
-//! bits as two single steps, and any thread count gives the same bits.
+//! The fused explicit steps: two to four forward-Euler steps in one pass give
+//! the same bits as single steps, and any thread count gives the same bits.
 
 use shsph::conduction::ConductionForm;
 use shsph::heat::{HeatSetup, HeatSolver, Integrator, Losses, Reaction};
@@ -79,8 +79,10 @@ fn march(s: &HeatSetup, threads: usize, steps: u64, fused: bool) -> (Vec<u64>, V
 }
 
 #[test]
-fn two_step_kernel_equals_single_steps_bitwise() {
-    // 150^2 = 22500 particles: several blocks of rows, bandwidth ~ 3 rows
+fn multi_step_kernel_equals_single_steps_bitwise() {
+    // 150^2 = 22500 particles, bandwidth ~ 2 rows of the lattice (302): one
+    // thread fuses 4 steps per pass (7 = 4 + 3), two threads 3 (halos of
+    // 2 bandwidths), three threads 2 (their blocks are too short for more)
     for form in [ConductionForm::Brookshaw, ConductionForm::Msph] {
         let s = setup(150, form, false, false);
         let single = march(&s, 1, 7, false);
@@ -128,7 +130,7 @@ fn fused_step_with_sources_is_thread_independent() {
 }
 
 #[test]
-fn fused_pair_reports_the_failing_step() {
+fn fused_pass_reports_the_failing_step() {
     // an explicit step far above the stable limit blows up; the error names
     // the first step and particle whose temperature left (0, inf)
     let s = setup(60, ConductionForm::Brookshaw, false, false);

@@ -4,60 +4,195 @@
 //! source and loss terms, update, finiteness check), in parallel over fixed
 //! blocks of rows. When the scene has only conduction (no reaction, no surface
 //! losses) and the neighbour pattern is banded (every neighbour index within
-//! `bandwidth` of its row, as on a lattice or a cloud sorted by cells), two
-//! steps are fused: each block streams its rows once, computing step n+1 for
-//! row i and then step n+2 for row i - bandwidth, whose stencil row (and the
-//! step-(n+1) values it reads) are still in cache. The weights are then read
-//! once per two steps, which halves the memory traffic of the step.
+//! `bandwidth` of its row, as on a lattice or a cloud sorted by cells), up to
+//! [`PASS`] steps are fused: each block streams its rows once as a wavefront,
+//! computing step n+1 for row f, step n+2 for row f - lag, and so on, where the
+//! lag (bandwidth plus a few rows) guarantees that every neighbour's previous
+//! step is done while its stencil row and values are still in cache. The
+//! weights are then read from memory once per pass, and the s steps of a
+//! front are independent of each other, so the core overlaps them. Each block
+//! recomputes the intermediate steps of the (s - 1) bandwidths of rows either
+//! side of it (its halo), so the blocks need no synchronisation; s is the
+//! largest step count whose halos stay within 1/8 of a block.
+//!
+//! On x86_64 CPUs with AVX2 the fused pass runs one row's four accumulators in
+//! one register (and gathers the neighbours' values with one instruction): the
+//! same additions in the same order, so the same bits as the portable code.
 //!
 //! Every row's value is computed by the same arithmetic in the same order
 //! whatever the blocking or the thread count, so results are bit-for-bit
-//! identical for any number of threads, and the two-step kernel gives the same
-//! bits as two single steps. The released and lost heat are summed per block of
+//! identical for any number of threads, and the multi-step kernel gives the
+//! same bits as single steps. The released and lost heat are summed per block of
 //! [`ROWS`] rows and the block sums added in block order (no atomics).
 
 use rayon::prelude::*;
 
 use super::{HeatSolver, Integrator, STEFAN_BOLTZMANN};
 use crate::error::{CoreError, Result};
+use crate::lane::{Lane, Portable};
 use crate::rheology::GAS_CONSTANT;
 
 /// Rows per parallel block of the single fused step (fixed: it sets the order
 /// of the released/lost partial sums, not the thread count).
 const ROWS: usize = 4096;
 
+/// Steps fused into one pass over the stencils at most (conduction only).
+const PASS: usize = 4;
+
+/// Rows by which each step of a pass trails the one before it beyond the
+/// bandwidth (see [`Pass::block`]).
+const SLACK: usize = 16;
+
 /// One row's Laplacian `sum_j w_ij t_j`, four accumulators combined in a fixed
 /// order (the same arithmetic as [`crate::sparse::apply`]); `t` holds the
 /// values of rows `base..base + t.len()`.
 ///
 /// The caller guarantees every index is in that range: a [`NeighbourList`]
-/// only holds indices below its length, and the two-step halos extend
-/// `bandwidth` rows either side of their block, the largest |j - i| of the
-/// (immutable) pattern, measured when the solver was built.
+/// only holds indices below its length, and the multi-step halos extend
+/// `(s - 1) bandwidth` rows either side of their block, the largest |j - i|
+/// of the (immutable) pattern, measured when the solver was built.
 ///
 /// [`NeighbourList`]: crate::neighbours::NeighbourList
 #[inline(always)]
 fn row(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
+    row_lanes::<Portable>(idx, w, t, base)
+}
+
+/// [`row`] with the four accumulators in the lanes of `L` (lane k adds the
+/// products of neighbours k, k + 4, ..., exactly as the scalar loop does, so
+/// the bits are the same for any `L`).
+#[inline(always)]
+fn row_lanes<L: Lane>(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
     debug_assert!(idx
         .iter()
         .all(|&j| j as usize >= base && (j as usize) < base + t.len()));
-    let at = |j: u32| -> f64 {
-        // SAFETY: base <= j < base + t.len() (see above)
-        unsafe { *t.get_unchecked(j as usize - base) }
-    };
-    let mut acc = [0.0f64; 4];
-    let mut ic = idx.chunks_exact(4);
-    let mut wc = w.chunks_exact(4);
-    for (i4, w4) in (&mut ic).zip(&mut wc) {
-        for k in 0..4 {
-            acc[k] += w4[k] * at(i4[k]);
+    // row j of the field sits at origin + j: wrapping arithmetic, as `origin`
+    // itself may point before the slice (only in-range addresses are read)
+    let origin = t.as_ptr().wrapping_sub(base);
+    let mut acc = L::splat(0.0);
+    let quads = idx.len() / 4;
+    for q in 0..quads {
+        // SAFETY: 4 q + 3 < idx.len() == w.len(); base <= j < base + t.len() (see above)
+        unsafe {
+            let w4 = L::load(w.as_ptr().add(4 * q));
+            let t4 = L::gather(origin, idx.as_ptr().add(4 * q));
+            acc = acc.add(w4.mul(t4));
         }
     }
     let mut tail = 0.0;
-    for (&j, &wj) in ic.remainder().iter().zip(wc.remainder()) {
-        tail += wj * at(j);
+    for k in 4 * quads..idx.len() {
+        // SAFETY: as above
+        unsafe {
+            tail += *w.get_unchecked(k) * *origin.wrapping_add(*idx.get_unchecked(k) as usize);
+        }
     }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    let a = acc.to_array();
+    (a[0] + a[1]) + (a[2] + a[3]) + tail
+}
+
+/// The rows of one block of a multi-step pass: `lo..hi` its own, `elo..ehi`
+/// with the halos its intermediate steps recompute.
+struct Span {
+    lo: usize,
+    hi: usize,
+    elo: usize,
+    ehi: usize,
+}
+
+/// What one multi-step pass reads (conduction only: no sources, no losses).
+struct Pass<'a> {
+    offsets: &'a [usize],
+    indices: &'a [u32],
+    w: &'a [f64],
+    fixed: &'a [bool],
+    inv_cap: &'a [f64],
+    dt: f64,
+    bw: usize,
+    n: usize,
+    steps: usize,
+}
+
+impl Pass<'_> {
+    /// One block of the pass, on the AVX2 path where the CPU has it (same
+    /// bits: see [`row_lanes`]). `out`: rows `lo..hi` after all the steps;
+    /// `mid`: the intermediate steps, `steps - 1` runs of `ehi - elo` rows.
+    /// False when some step made some row of the block or its halos invalid.
+    fn run(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if crate::operators::wide_registers() && self.n <= i32::MAX as usize {
+            // SAFETY: the CPU has AVX2 (checked at run time), and every
+            // index fits the gather's signed 32-bit offsets
+            return unsafe { self.run_avx2(t, out, mid, sp) };
+        }
+        self.block::<Portable>(t, out, mid, sp)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
+        self.block::<crate::lane::Avx>(t, out, mid, sp)
+    }
+
+    /// Row i after one step from `src` (rows `base..`): the arithmetic of
+    /// [`HeatSolver::fused_step`] without sources.
+    #[inline(always)]
+    fn one<L: Lane>(&self, src: &[f64], base: usize, i: usize) -> f64 {
+        let ti = src[i - base];
+        if self.fixed[i] {
+            return ti;
+        }
+        let (s, e) = (self.offsets[i], self.offsets[i + 1]);
+        ti + self.dt
+            * (row_lanes::<L>(&self.indices[s..e], &self.w[s..e], src, base) * self.inv_cap[i])
+    }
+
+    /// The wavefront over one block: at front f, step 0 computes row f and
+    /// step k row f - k lag, whose neighbours' step-(k-1) values (rows up to
+    /// f - k lag + bw) are done and still in cache. The lag is the bandwidth
+    /// plus [`SLACK`] rows, so a step never waits on a value the step before
+    /// it has only just computed. Step k covers the rows within (s - 1 - k)
+    /// bandwidths of the block (clipped to the cloud).
+    #[inline(always)]
+    fn block<L: Lane>(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
+        let (s, bw) = (self.steps, self.bw);
+        let lag = bw + SLACK;
+        let span = sp.ehi - sp.elo;
+        // rows a[k]..b[k] of step k
+        let mut a = [0usize; PASS];
+        let mut b = [0usize; PASS];
+        for k in 0..s {
+            let back = (s - 1 - k) * bw;
+            a[k] = sp.lo.saturating_sub(back);
+            b[k] = (sp.hi + back).min(self.n);
+        }
+        let (runs, _) = mid.split_at_mut((s - 1) * span);
+        let mut ok = true;
+        for f in sp.elo..sp.hi + (s - 1) * lag {
+            if f < b[0] {
+                let v = self.one::<L>(t, 0, f);
+                runs[f - sp.elo] = v;
+                ok &= valid(v);
+            }
+            for k in 1..s {
+                if f < k * lag {
+                    break;
+                }
+                let r = f - k * lag;
+                if r < a[k] || r >= b[k] {
+                    continue;
+                }
+                let (done, cur) = runs.split_at_mut(k * span);
+                let v = self.one::<L>(&done[(k - 1) * span..], sp.elo, r);
+                if k + 1 < s {
+                    cur[r - sp.elo] = v;
+                } else {
+                    out[r - sp.lo] = v;
+                }
+                ok &= valid(v);
+            }
+        }
+        ok
+    }
 }
 
 /// A temperature a step may produce: finite and positive (K).
@@ -68,7 +203,7 @@ fn valid(t: f64) -> bool {
 
 impl HeatSolver {
     /// `steps` steps of `dt` seconds with `integrator`: forward Euler takes the
-    /// fused path (two steps per pass where the scene allows it); the other
+    /// fused path (up to [`PASS`] steps per pass where the scene allows it); the other
     /// integrators step one at a time through [`HeatSolver::step_with`].
     pub fn advance(&mut self, integrator: Integrator, dt: f64, steps: u64) -> Result<()> {
         if integrator != Integrator::ForwardEuler {
@@ -79,34 +214,41 @@ impl HeatSolver {
         }
         let mut left = steps;
         while left > 0 {
-            if left >= 2 && self.two_step_blocks().is_some() {
-                self.fused_pair(dt)?;
-                left -= 2;
-            } else {
-                self.fused_step(dt)?;
-                left -= 1;
+            let s = (2..=left.min(PASS as u64) as usize)
+                .rev()
+                .find(|&s| self.pass_blocks(s).is_some());
+            match s {
+                Some(s) => {
+                    self.fused_pass(dt, s)?;
+                    left -= s as u64;
+                }
+                None => {
+                    self.fused_step(dt)?;
+                    left -= 1;
+                }
             }
         }
         Ok(())
     }
 
     /// True when a step only conducts heat (no source, no losses): the case
-    /// the two-step kernel handles.
+    /// the multi-step kernel handles.
     fn conduction_only(&self) -> bool {
         self.reaction.is_none() && self.area.iter().all(|a| *a == 0.0)
     }
 
-    /// Block length for the two-step kernel, or None when it does not pay:
+    /// Block length for the `s`-step kernel, or None when it does not pay:
     /// not conduction-only, or the pattern's bandwidth is so wide that the
-    /// halo each block recomputes (2 bandwidth rows) would exceed 1/8 of it.
-    fn two_step_blocks(&self) -> Option<usize> {
-        if !self.conduction_only() {
+    /// halo each block recomputes per intermediate step (2 bandwidths of rows)
+    /// would exceed 1/8 of it.
+    fn pass_blocks(&self, s: usize) -> Option<usize> {
+        if !self.conduction_only() || s < 2 {
             return None;
         }
         let n = self.len();
         let blocks = rayon::current_num_threads().max(1);
         let len = n.div_ceil(blocks);
-        (blocks == 1 || 16 * self.bandwidth <= len).then_some(len)
+        (blocks == 1 || 16 * (s - 1) * self.bandwidth <= len).then_some(len)
     }
 
     /// One forward-Euler step in one parallel pass: Laplacian, reaction
@@ -183,90 +325,77 @@ impl HeatSolver {
         }
     }
 
-    /// Two conduction-only forward-Euler steps in one pass over the stencils
-    /// (see the module notes). Bit-for-bit the result of two [`Self::fused_step`]s.
-    fn fused_pair(&mut self, dt: f64) -> Result<()> {
+    /// `s` (2..=[`PASS`]) conduction-only forward-Euler steps in one pass over
+    /// the stencils (see the module notes). Bit-for-bit the result of `s`
+    /// [`Self::fused_step`]s.
+    fn fused_pass(&mut self, dt: f64, s: usize) -> Result<()> {
         let n = self.len();
-        let Some(len) = self.two_step_blocks() else {
-            self.fused_step(dt)?;
-            return self.fused_step(dt);
+        let Some(len) = self.pass_blocks(s) else {
+            for _ in 0..s {
+                self.fused_step(dt)?;
+            }
+            return Ok(());
         };
-        let bw = self.bandwidth;
+        let reach = (s - 1) * self.bandwidth;
         let mut next = std::mem::take(&mut self.t_next);
         next.resize(n, 0.0);
         let mut halo = std::mem::take(&mut self.halo);
         let blocks = n.div_ceil(len);
-        // each block's step-(n+1) buffer covers its rows and bw rows either side
-        let spans: Vec<(usize, usize, usize, usize)> = (0..blocks)
+        // each block's intermediate steps cover its rows and (s - 1) bandwidths either side
+        let spans: Vec<Span> = (0..blocks)
             .map(|b| {
                 let (lo, hi) = (b * len, ((b + 1) * len).min(n));
-                (lo, hi, lo.saturating_sub(bw), (hi + bw).min(n))
+                Span {
+                    lo,
+                    hi,
+                    elo: lo.saturating_sub(reach),
+                    ehi: (hi + reach).min(n),
+                }
             })
             .collect();
-        let total: usize = spans.iter().map(|s| s.3 - s.2).sum();
+        let total: usize = spans.iter().map(|sp| (s - 1) * (sp.ehi - sp.elo)).sum();
         halo.resize(total, 0.0);
-        let mut halos = Vec::with_capacity(blocks);
+        let mut mids = Vec::with_capacity(blocks);
         let mut rest = &mut halo[..];
-        for s in &spans {
-            let (head, tail) = rest.split_at_mut(s.3 - s.2);
-            halos.push(head);
+        for sp in &spans {
+            let (head, tail) = rest.split_at_mut((s - 1) * (sp.ehi - sp.elo));
+            mids.push(head);
             rest = tail;
         }
-        let (offsets, indices) = (self.ops.neighbours.offsets(), self.ops.neighbours.indices());
-        let (w, t, fixed, inv_cap) = (&self.ops.weights, &self.t, &self.fixed, &self.inv_cap);
-        let step = |src: &[f64], base: usize, i: usize| -> f64 {
-            let ti = src[i - base];
-            if fixed[i] {
-                return ti;
-            }
-            let (s, e) = (offsets[i], offsets[i + 1]);
-            ti + dt * (row(&indices[s..e], &w[s..e], src, base) * inv_cap[i])
+        let pass = Pass {
+            offsets: self.ops.neighbours.offsets(),
+            indices: self.ops.neighbours.indices(),
+            w: &self.ops.weights,
+            fixed: &self.fixed,
+            inv_cap: &self.inv_cap,
+            dt,
+            bw: self.bandwidth,
+            n,
+            steps: s,
         };
-        let bad: Vec<Option<usize>> = next
+        let t = &self.t;
+        let ok = next
             .par_chunks_mut(len)
-            .zip(halos)
+            .zip(mids)
             .zip(&spans)
-            .map(|((out, mid), &(lo, hi, elo, ehi))| {
-                let mut bad = None;
-                let mut bad2 = None;
-                let mut second = |k: usize, mid: &[f64]| {
-                    let v = step(mid, elo, k);
-                    out[k - lo] = v;
-                    if bad2.is_none() && !valid(v) {
-                        bad2 = Some(k);
-                    }
-                };
-                for i in elo..ehi {
-                    let v = step(t, 0, i);
-                    mid[i - elo] = v;
-                    // step n+1 must be valid too (each block checks its own rows)
-                    if bad.is_none() && (lo..hi).contains(&i) && !valid(v) {
-                        bad = Some(i);
-                    }
-                    // row i - bw reads step n+1 up to row i: all computed
-                    if i >= lo + bw && i - bw < hi {
-                        second(i - bw, mid);
-                    }
-                }
-                for k in (lo.max(ehi.saturating_sub(bw)))..hi {
-                    second(k, mid);
-                }
-                bad.or(bad2)
-            })
-            .collect();
+            .map(|((out, mid), sp)| pass.run(t, out, mid, sp))
+            .collect::<Vec<bool>>();
         self.halo = halo;
-        if bad.iter().any(Option::is_some) {
+        if !ok.iter().all(|&b| b) {
             // redo one step at a time from the untouched state, to report
             // the first failing step and particle exactly
             self.t_next = next;
-            self.fused_step(dt)?;
-            return self.fused_step(dt);
+            for _ in 0..s {
+                self.fused_step(dt)?;
+            }
+            return Ok(());
         }
         std::mem::swap(&mut self.t, &mut next);
         self.t_next = next;
-        self.time += dt;
-        self.time += dt;
-        self.steps += 2;
+        for _ in 0..s {
+            self.time += dt;
+        }
+        self.steps += s as u64;
         Ok(())
     }
 
