@@ -55,7 +55,27 @@ const SLACK: usize = 16;
 /// [`NeighbourList`]: crate::neighbours::NeighbourList
 #[inline(always)]
 fn row(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
-    row_lanes::<Portable>(idx, w, t, base)
+    debug_assert!(idx
+        .iter()
+        .all(|&j| j as usize >= base && (j as usize) < base + t.len()));
+    // row j of the field sits at origin + j: wrapping arithmetic, as `origin`
+    // itself may point before the slice (only in-range addresses are read)
+    let origin = t.as_ptr().wrapping_sub(base);
+    // SAFETY: base <= j < base + t.len() (see above)
+    let at = |j: u32| unsafe { *origin.wrapping_add(j as usize) };
+    let mut acc = [0.0f64; 4];
+    let mut ic = idx.chunks_exact(4);
+    let mut wc = w.chunks_exact(4);
+    for (i4, w4) in (&mut ic).zip(&mut wc) {
+        for k in 0..4 {
+            acc[k] += w4[k] * at(i4[k]);
+        }
+    }
+    let mut tail = 0.0;
+    for (&j, &wj) in ic.remainder().iter().zip(wc.remainder()) {
+        tail += wj * at(j);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// [`row`] with the four accumulators in the lanes of `L` (lane k adds the
