@@ -18,7 +18,17 @@ import shsph
 from polars.testing import assert_frame_equal
 from shsph import cases
 from shsph.cli import main
-from shsph.sweep import HISTORY, STATUS, expand, load_sweep, local_pool, scene_key, tidy
+from shsph.sweep import (
+    HISTORY,
+    STATUS,
+    default_pool,
+    expand,
+    load_sweep,
+    local_pool,
+    release_pool,
+    scene_key,
+    tidy,
+)
 
 SWEEP = sys.modules["shsph.sweep"]  # the module (shsph.sweep is the function)
 
@@ -136,6 +146,35 @@ def test_local_pool_caps_the_workers_threads_and_restores_the_environment() -> N
         assert env == (before["RAYON_NUM_THREADS"] or str(share))
     finally:
         pool.shutdown(wait=True)
+
+
+def _pids(out: Path) -> set[int]:
+    return {v[1]["pid"] for v in statuses(out).values()}
+
+
+def test_default_pool_is_kept_between_sweeps_and_replaced_when_released(tmp_path: Path) -> None:
+    """The second default sweep runs on the first one's workers (no start-up); the
+    results do not depend on it; release_pool stops them and the next sweep starts anew."""
+    release_pool()
+    grid = {"g_level": [1.0, 140.0, 280.0, 420.0]}
+    first = shsph.sweep(BASE, grid, out=tmp_path / "a", workers=2)
+    pool = default_pool(2)  # the kept one
+    workers = set(pool._processes)
+    assert _pids(tmp_path / "a") <= workers
+    assert len(workers) == 2
+    second = shsph.sweep(BASE, grid, out=tmp_path / "b", workers=2)
+    assert default_pool(2) is pool
+    assert _pids(tmp_path / "b") <= workers
+    assert_frame_equal(second, first, check_exact=True)
+    release_pool()
+    third = shsph.sweep(BASE, grid, out=tmp_path / "c", workers=2)
+    assert not _pids(tmp_path / "c") & workers  # new processes
+    assert_frame_equal(third, first, check_exact=True)
+    # a pool of another size is not reused: a sweep asking for one worker gets its own
+    fourth = shsph.sweep(BASE, grid, out=tmp_path / "d", workers=1)
+    assert len(_pids(tmp_path / "d")) == 1
+    assert_frame_equal(fourth, first, check_exact=True)
+    release_pool()
 
 
 @pytest.mark.parametrize(

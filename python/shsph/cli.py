@@ -83,9 +83,10 @@ def _parser() -> argparse.ArgumentParser:
     bsw.add_argument("--workers", type=int, default=2, help="workers (default 2)")
     bsw.add_argument(
         "--executor",
-        default="process,thread",
-        help="comma-separated: process (the default local pool: spawned processes), thread "
-        "(a ThreadPoolExecutor in this process; the solver releases the GIL); default both",
+        default="process,thread,warm",
+        help="comma-separated: process (a new local pool: spawned processes), thread "
+        "(a ThreadPoolExecutor in this process; the solver releases the GIL), warm (the default "
+        "pool kept from an earlier sweep, started before the clock); default all three",
     )
     bsw.add_argument("--repeats", type=int, default=1)
     bsw.add_argument("--dt", type=float, default=5e-6, help="forward-Euler step, s (default 5e-6: 6e5 steps)")

@@ -10,7 +10,8 @@ machine, and every comparison is made in the same run on the same particles:
   and the same build and step in the vectorised NumPy/SciPy baseline of
   :mod:`shsph.baseline` (single-threaded SciPy CSR step on the very same
   stencil); the measured memory read bandwidth gives the roofline of a
-  step that streams the stencil once;
+  step that streams the stencil once (shsph's fused kernel reads it once per
+  pass of up to four steps, so it may run above that roofline);
 * :func:`bessel_race`: time to an L2 error of 1e-4 on the Bessel case,
   shsph's methods against the NumPy baseline with forward Euler at its
   stable step;
@@ -349,7 +350,8 @@ def targets(
     roof = bandwidth.get(2, float("nan")) / bpu
     add(
         "step / memory roofline (>= 1/1.5)", step2 / roof, 1 / 1.5,
-        f"roofline {roof:.3g} updates/s = {bandwidth.get(2, float('nan')) / 1e9:.1f} GB/s / {bpu:.0f} B",
+        f"roofline {roof:.3g} updates/s = {bandwidth.get(2, float('nan')) / 1e9:.1f} GB/s / {bpu:.0f} B"
+        " (one read of the stencil per step)",
     )  # fmt: skip
     add(f"operator bytes/particle <= 600 (N={big}; measured value is 600 / bytes)", 600 / bpu, 1.0)
     if bessel is not None and bessel.height:

@@ -12,7 +12,9 @@ diameter in that run). :func:`tidy` turns it into one row per (run, material,
 size code).
 
 Executors: by default a local process pool with one worker per core (spawned,
-so each worker imports shsph itself); any :class:`concurrent.futures.Executor`
+so each worker imports shsph itself), kept for the next sweep in the same
+process (:func:`default_pool`: only the first sweep pays the workers'
+start-up; :func:`release_pool` stops them); any :class:`concurrent.futures.Executor`
 works, and ``client=`` (or ``client.get_executor()``) sends the runs to a Dask
 cluster (the ``dask`` extra). Each task carries a :class:`Task` (the scene
 and where to write), never a solver, and returns a small record; the history
@@ -610,6 +612,46 @@ def local_pool(workers: int | None = None) -> cf.ProcessPoolExecutor:
     return pool
 
 
+# the default pool kept between sweeps, and its worker count
+_KEPT: list[tuple[cf.ProcessPoolExecutor, int]] = []
+
+
+def default_pool(workers: int | None = None, runs: int | None = None) -> cf.ProcessPoolExecutor:
+    """The default executor of :func:`sweep`: a :func:`local_pool` of
+    ``workers`` (default one per core; no more than ``runs``), kept for the
+    next sweep in this process, so that only the first sweep pays the
+    workers' start-up (~0.5 s of CPU each: spawning, importing shsph, numpy
+    and polars), as joblib's reusable executor does. The kept pool is reused
+    when its size lies between what this sweep needs and ``workers``, and
+    replaced when it is broken (a worker died) or shut down. Its idle workers
+    hold ~100 MB each until :func:`release_pool` or the interpreter's exit.
+    A sweep interrupted by Ctrl-C stops them (the next one starts anew)."""
+    want = max(1, workers if workers is not None else (os.cpu_count() or 1))
+    need = max(1, min(want, runs)) if runs is not None else want
+    if _KEPT:
+        pool, size = _KEPT[0]
+        alive = not getattr(pool, "_broken", False) and not getattr(pool, "_shutdown_thread", False)
+        if alive and need <= size <= want:
+            return pool
+        release_pool()
+    pool = local_pool(need)
+    _KEPT.append((pool, need))
+    return pool
+
+
+def release_pool() -> None:
+    """Stop the workers of the kept default pool (see :func:`default_pool`);
+    a later sweep starts new ones. Harmless when there is none."""
+    while _KEPT:
+        pool, _ = _KEPT.pop()
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _forget(pool: cf.Executor | None) -> None:
+    """Drop ``pool`` from the kept slot (it was stopped or broke)."""
+    _KEPT[:] = [k for k in _KEPT if k[0] is not pool]
+
+
 def sweep(
     scene: Scene,
     grid: Mapping[str, Sequence[Any]],
@@ -623,7 +665,8 @@ def sweep(
     """Run the cartesian product of ``grid`` over ``scene``; one row per run.
 
     ``executor``: any :class:`concurrent.futures.Executor` (default: a local
-    pool of ``workers`` processes, one per core). ``client``: a
+    pool of ``workers`` processes, one per core, kept for the next sweep:
+    :func:`default_pool`). ``client``: a
     ``dask.distributed.Client``, used through ``client.get_executor()``.
     ``out``: write each run's history and status there (hive layout) and the
     summary beside them, and skip the runs already finished (see the module
@@ -636,13 +679,8 @@ def sweep(
             upper = math.prod(len(v) for v in grid.values())
         except TypeError:
             upper = 1  # a malformed grid: expand() names the field
-        early = local_pool(max(1, min(workers or os.cpu_count() or 1, upper)))
-    try:
-        runs = expand(scene, grid)
-    except BaseException:
-        if early is not None:
-            early.shutdown(wait=False, cancel_futures=True)
-        raise
+        early = default_pool(workers, upper)
+    runs = expand(scene, grid)  # a bad grid leaves the kept pool as it is
     kinds = {column(k): FIELDS[k].kind for k in grid}
     root = Path(out).resolve() if out is not None else None
     records: list[dict[str, Any] | None] = [None] * len(runs)
@@ -666,9 +704,7 @@ def sweep(
     if client is not None and executor is None:
         executor = client.get_executor()
     own = executor is None and bool(todo)
-    if early is not None and not own:
-        early.shutdown(wait=False)  # nothing left to run
-    pool: cf.Executor | None = early if own else executor
+    pool: cf.Executor | None = early if own else executor  # (nothing left to run: the kept pool waits)
     show = progress if progress is not None else sys.stderr.isatty()
     bar = _Bar(bool(show), len(runs))
     failed = 0
@@ -710,11 +746,12 @@ def sweep(
         if own and isinstance(pool, cf.ProcessPoolExecutor):
             if interrupted:
                 _stop_pool(pool)
-            else:
-                # every result is in (its files were written before its future
-                # resolved): the workers exit on their own, the caller need not
-                # wait for their interpreters to tear down (~0.1 s)
-                pool.shutdown(wait=False)
+                _forget(pool)
+            elif getattr(pool, "_broken", False):
+                pool.shutdown(wait=False)  # a worker died: the next sweep starts a new pool
+                _forget(pool)
+            # else: kept, idle, for the next sweep (every result is in: its
+            # files were written before its future resolved)
     frame = _frame(runs, records, kinds)
     if root is not None:
         write_summary(frame, root)
@@ -827,7 +864,11 @@ def overhead_benchmark(
     ``executor``: ``"process"`` (the default local pool, :func:`local_pool`:
     spawned processes that each import shsph, numpy and polars, ~0.6 s of CPU
     apiece) or ``"thread"`` (a :class:`concurrent.futures.ThreadPoolExecutor`
-    in this process: no start-up; the solver releases the GIL).
+    in this process: no start-up; the solver releases the GIL) or ``"warm"``
+    (the kept default pool, :func:`default_pool`, started and idle before
+    the clock starts: what every sweep after a session's first one sees;
+    its workers are not reaped, so their CPU time is not in the CPU columns,
+    which are then null).
 
     The scene: the paper's (29 particles, 3 s) with forward Euler at
     ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
@@ -846,8 +887,8 @@ def overhead_benchmark(
     cpu_overhead_ms per run, a figure that other load on the machine does
     not inflate. One row per repeat.
     """
-    if executor not in ("process", "thread"):
-        raise InputError(f"executor: expected 'process' or 'thread', got {executor!r}", "executor")
+    if executor not in ("process", "thread", "warm"):
+        raise InputError(f"executor: expected 'process', 'thread' or 'warm', got {executor!r}", "executor")
     base = centrifugal_thermite(dt=dt, output_interval=1e-2)
     grid = {"g_level": [200.0 + 2.5 * k for k in range(runs)]}
     rows = []
@@ -863,17 +904,26 @@ def overhead_benchmark(
         sequential = time.perf_counter() - t0
         sequential_cpu = time.process_time() - c0
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
+            if executor == "warm":
+                kept = default_pool(workers, runs)
+                cf.wait([kept.submit(_ready) for _ in range(workers)])
             c0, k0 = time.process_time(), _children_cpu()
             t0, wall0 = time.perf_counter(), time.time()
-            pool: cf.Executor = (
-                local_pool(workers) if executor == "process" else cf.ThreadPoolExecutor(max_workers=workers)
+            pool: cf.Executor | None = (
+                local_pool(workers)
+                if executor == "process"
+                else cf.ThreadPoolExecutor(max_workers=workers)
+                if executor == "thread"
+                else None
             )
             try:
-                frame = sweep(base, grid, executor=pool, out=tmp, progress=False)
+                frame = sweep(base, grid, executor=pool, out=tmp, progress=False, workers=workers)
                 parallel = time.perf_counter() - t0  # the results are in hand
             finally:
-                pool.shutdown(wait=True)
+                if pool is not None:
+                    pool.shutdown(wait=True)
             parallel_cpu = time.process_time() - c0 + _children_cpu() - k0
+            warm = executor == "warm"  # its workers are not reaped: their CPU is not counted
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
         inside = [s["task_time"] - s["solve_time"] for s in st]
@@ -892,8 +942,8 @@ def overhead_benchmark(
                 "worker_solve_mean_s": sum(s["solve_time"] for s in st) / len(st),
                 "pool_start_s": first_start,
                 "sequential_cpu_s": sequential_cpu,
-                "parallel_cpu_s": parallel_cpu,
-                "cpu_overhead_ms": 1e3 * (parallel_cpu - sequential_cpu) / runs,
+                "parallel_cpu_s": None if warm else parallel_cpu,
+                "cpu_overhead_ms": None if warm else 1e3 * (parallel_cpu - sequential_cpu) / runs,
             }
         )
-    return pl.DataFrame(rows)
+    return pl.DataFrame(rows, schema_overrides={"parallel_cpu_s": pl.Float64, "cpu_overhead_ms": pl.Float64})
