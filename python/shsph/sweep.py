@@ -52,6 +52,7 @@ again finishes it.
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures as cf
 import hashlib
 import itertools
@@ -645,6 +646,11 @@ def release_pool() -> None:
     while _KEPT:
         pool, _ = _KEPT.pop()
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+# drop the kept pool while the interpreter is still whole (collected during
+# its teardown, the pool's own clean-up would fail noisily)
+atexit.register(release_pool)
 
 
 def _forget(pool: cf.Executor | None) -> None:
