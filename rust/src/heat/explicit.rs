@@ -441,3 +441,145 @@ pub(super) fn bandwidth(offsets: &[usize], indices: &[u32]) -> usize {
     }
     bw
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A banded pattern (row i: its neighbours i-7..=i+7, some skipped, so
+    /// rows have 8-15 entries and tails of every length), weights, a few
+    /// fixed rows and per-row capacities, all from a fixed-seed LCG.
+    fn banded(
+        n: usize,
+    ) -> (
+        Vec<usize>,
+        Vec<u32>,
+        Vec<f64>,
+        Vec<bool>,
+        Vec<f64>,
+        Vec<f64>,
+    ) {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut offsets, mut idx, mut w) = (vec![0usize], vec![], vec![]);
+        for i in 0..n {
+            for j in i.saturating_sub(7)..(i + 8).min(n) {
+                if j == i || next() < 0.6 {
+                    idx.push(j as u32);
+                    w.push(if j == i { -1.0 } else { 0.2 * next() });
+                }
+            }
+            offsets.push(idx.len());
+        }
+        let fixed = (0..n).map(|i| i % 97 == 0).collect();
+        let inv_cap = (0..n).map(|_| 0.5 + next()).collect();
+        let t = (0..n).map(|_| 300.0 + 100.0 * next()).collect();
+        (offsets, idx, w, fixed, inv_cap, t)
+    }
+
+    /// One block's pass, on lanes `L`.
+    fn pass_on<L: Lane>(p: &Pass, t: &[f64], sp: &Span) -> (Vec<f64>, bool) {
+        let mut out = vec![0.0; sp.hi - sp.lo];
+        let mut mid = vec![0.0; (p.steps - 1) * (sp.ehi - sp.elo)];
+        let ok = p.block::<L>(t, &mut out, &mut mid, sp);
+        (out, ok)
+    }
+
+    #[test]
+    fn every_block_of_a_pass_has_the_bits_of_single_steps_on_both_lane_paths() {
+        let n = 3000;
+        let (offsets, indices, w, fixed, inv_cap, t0) = banded(n);
+        let bw = bandwidth(&offsets, &indices);
+        assert_eq!(bw, 7);
+        let dt = 0.3;
+        // s single steps with the scalar row, as fused_step does them
+        let single = |s: usize| {
+            let mut t = t0.clone();
+            for _ in 0..s {
+                t = (0..n)
+                    .map(|i| {
+                        let (a, b) = (offsets[i], offsets[i + 1]);
+                        if fixed[i] {
+                            t[i]
+                        } else {
+                            t[i] + dt * (row(&indices[a..b], &w[a..b], &t, 0) * inv_cap[i])
+                        }
+                    })
+                    .collect();
+            }
+            t
+        };
+        for s in 2..=PASS {
+            let want = single(s);
+            let pass = Pass {
+                offsets: &offsets,
+                indices: &indices,
+                w: &w,
+                fixed: &fixed,
+                inv_cap: &inv_cap,
+                dt,
+                bw,
+                n,
+                steps: s,
+            };
+            let reach = (s - 1) * bw;
+            // the first, an inner and the last block of five, and the whole cloud
+            for (lo, hi) in [(0, 600), (1200, 1800), (2400, 3000), (0, 3000)] {
+                let sp = Span {
+                    lo,
+                    hi,
+                    elo: lo.saturating_sub(reach),
+                    ehi: (hi + reach).min(n),
+                };
+                let (out, ok) = pass_on::<Portable>(&pass, &t0, &sp);
+                assert!(ok);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&out),
+                    bits(&want[lo..hi]),
+                    "portable, s = {s}, rows {lo}..{hi}"
+                );
+                #[cfg(target_arch = "x86_64")]
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 checked just above
+                    let (out, ok) = unsafe {
+                        let mut out = vec![0.0; hi - lo];
+                        let mut mid = vec![0.0; (s - 1) * (sp.ehi - sp.elo)];
+                        let ok = pass.run_avx2(&t0, &mut out, &mut mid, &sp);
+                        (out, ok)
+                    };
+                    assert!(ok);
+                    assert_eq!(
+                        bits(&out),
+                        bits(&want[lo..hi]),
+                        "avx2, s = {s}, rows {lo}..{hi}"
+                    );
+                }
+            }
+        }
+        // a step that makes a row invalid is flagged (here: an enormous dt)
+        let pass = Pass {
+            offsets: &offsets,
+            indices: &indices,
+            w: &w,
+            fixed: &fixed,
+            inv_cap: &inv_cap,
+            dt: 1e3,
+            bw,
+            n,
+            steps: 3,
+        };
+        let sp = Span {
+            lo: 0,
+            hi: n,
+            elo: 0,
+            ehi: n,
+        };
+        assert!(!pass_on::<Portable>(&pass, &t0, &sp).1);
+    }
+}
