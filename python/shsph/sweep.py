@@ -867,9 +867,9 @@ def overhead_benchmark(
     """Sweep ``runs`` short paper scenes on ``workers`` local processes against
     running them one after another (``shsph.run`` in a loop, no files).
 
-    ``executor``: ``"process"`` (the default local pool, :func:`local_pool`:
-    spawned processes that each import shsph, numpy and polars, ~0.6 s of CPU
-    apiece) or ``"thread"`` (a :class:`concurrent.futures.ThreadPoolExecutor`
+    ``executor``: ``"process"`` (a new local pool, :func:`local_pool`, as a
+    session's first default sweep starts: spawned processes that each import
+    shsph, numpy and polars, ~0.5 s of CPU apiece) or ``"thread"`` (a :class:`concurrent.futures.ThreadPoolExecutor`
     in this process: no start-up; the solver releases the GIL) or ``"warm"``
     (the kept default pool, :func:`default_pool`, started and idle before
     the clock starts: what every sweep after a session's first one sees;

@@ -449,6 +449,7 @@ mod tests {
     /// A banded pattern (row i: its neighbours i-7..=i+7, some skipped, so
     /// rows have 8-15 entries and tails of every length), weights, a few
     /// fixed rows and per-row capacities, all from a fixed-seed LCG.
+    #[allow(clippy::type_complexity)]
     fn banded(
         n: usize,
     ) -> (
