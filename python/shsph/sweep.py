@@ -869,8 +869,9 @@ def overhead_benchmark(
 
     ``executor``: ``"process"`` (a new local pool, :func:`local_pool`, as a
     session's first default sweep starts: spawned processes that each import
-    shsph, numpy and polars, ~0.5 s of CPU apiece) or ``"thread"`` (a :class:`concurrent.futures.ThreadPoolExecutor`
-    in this process: no start-up; the solver releases the GIL) or ``"warm"``
+    shsph, numpy and polars, ~0.5 s of CPU apiece) or ``"thread"`` (a
+    :class:`concurrent.futures.ThreadPoolExecutor` in this process: no
+    start-up; the solver releases the GIL) or ``"warm"``
     (the kept default pool, :func:`default_pool`, started and idle before
     the clock starts: what every sweep after a session's first one sees;
     its workers are not reaped, so their CPU time is not in the CPU columns,
