@@ -132,7 +132,42 @@ struct Pass<'a> {
     steps: usize,
 }
 
-impl Pass<'_> {
+impl<'a> Pass<'a> {
+    /// A pass of `steps` steps over a CSR pattern; panics if the arrays do not
+    /// fit one another (the solver builds them together, so they always do).
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        offsets: &'a [usize],
+        indices: &'a [u32],
+        w: &'a [f64],
+        fixed: &'a [bool],
+        inv_cap: &'a [f64],
+        dt: f64,
+        bw: usize,
+        steps: usize,
+    ) -> Self {
+        let n = fixed.len();
+        assert!(
+            offsets.len() == n + 1
+                && offsets[n] == indices.len()
+                && indices.len() == w.len()
+                && inv_cap.len() == n
+                && (2..=PASS).contains(&steps)
+        );
+        debug_assert!(offsets.windows(2).all(|p| p[0] <= p[1]));
+        Pass {
+            offsets,
+            indices,
+            w,
+            fixed,
+            inv_cap,
+            dt,
+            bw,
+            n,
+            steps,
+        }
+    }
+
     /// One block of the pass, on the AVX2 path where the CPU has it (same
     /// bits: see [`row_lanes`]). `out`: rows `lo..hi` after all the steps;
     /// `mid`: the intermediate steps, `steps - 1` runs of `ehi - elo` rows.
@@ -157,13 +192,29 @@ impl Pass<'_> {
     /// [`HeatSolver::fused_step`] without sources.
     #[inline(always)]
     fn one<L: Lane>(&self, src: &[f64], base: usize, i: usize) -> f64 {
-        let ti = src[i - base];
-        if self.fixed[i] {
-            return ti;
+        debug_assert!(i < self.n && i >= base && i - base < src.len());
+        // SAFETY: i < n (the callers' ranges are clipped to the cloud, and to
+        // the span `src` covers); `Pass::new` checked that offsets has n + 1
+        // entries ending at indices.len() == w.len() and that fixed and
+        // inv_cap have n; offsets are nondecreasing (a NeighbourList's CSR;
+        // checked there in debug builds)
+        unsafe {
+            let ti = *src.get_unchecked(i - base);
+            if *self.fixed.get_unchecked(i) {
+                return ti;
+            }
+            let (s, e) = (
+                *self.offsets.get_unchecked(i),
+                *self.offsets.get_unchecked(i + 1),
+            );
+            let q = row_lanes::<L>(
+                self.indices.get_unchecked(s..e),
+                self.w.get_unchecked(s..e),
+                src,
+                base,
+            );
+            ti + self.dt * (q * *self.inv_cap.get_unchecked(i))
         }
-        let (s, e) = (self.offsets[i], self.offsets[i + 1]);
-        ti + self.dt
-            * (row_lanes::<L>(&self.indices[s..e], &self.w[s..e], src, base) * self.inv_cap[i])
     }
 
     /// The wavefront over one block: at front f, step 0 computes row f and
@@ -382,17 +433,16 @@ impl HeatSolver {
             mids.push(head);
             rest = tail;
         }
-        let pass = Pass {
-            offsets: self.ops.neighbours.offsets(),
-            indices: self.ops.neighbours.indices(),
-            w: &self.ops.weights,
-            fixed: &self.fixed,
-            inv_cap: &self.inv_cap,
+        let pass = Pass::new(
+            self.ops.neighbours.offsets(),
+            self.ops.neighbours.indices(),
+            &self.ops.weights,
+            &self.fixed,
+            &self.inv_cap,
             dt,
-            bw: self.bandwidth,
-            n,
-            steps: s,
-        };
+            self.bandwidth,
+            s,
+        );
         let t = &self.t;
         let ok = next
             .par_chunks_mut(len)
@@ -517,17 +567,7 @@ mod tests {
         };
         for s in 2..=PASS {
             let want = single(s);
-            let pass = Pass {
-                offsets: &offsets,
-                indices: &indices,
-                w: &w,
-                fixed: &fixed,
-                inv_cap: &inv_cap,
-                dt,
-                bw,
-                n,
-                steps: s,
-            };
+            let pass = Pass::new(&offsets, &indices, &w, &fixed, &inv_cap, dt, bw, s);
             let reach = (s - 1) * bw;
             // the first, an inner and the last block of five, and the whole cloud
             for (lo, hi) in [(0, 600), (1200, 1800), (2400, 3000), (0, 3000)] {
@@ -564,17 +604,7 @@ mod tests {
             }
         }
         // a step that makes a row invalid is flagged (here: an enormous dt)
-        let pass = Pass {
-            offsets: &offsets,
-            indices: &indices,
-            w: &w,
-            fixed: &fixed,
-            inv_cap: &inv_cap,
-            dt: 1e3,
-            bw,
-            n,
-            steps: 3,
-        };
+        let pass = Pass::new(&offsets, &indices, &w, &fixed, &inv_cap, 1e3, bw, 3);
         let sp = Span {
             lo: 0,
             hi: n,
