@@ -285,12 +285,12 @@ impl HeatSolver {
         }
         let mut left = steps;
         while left > 0 {
-            let s = (2..=left.min(PASS as u64) as usize)
+            let pass = (2..=left.min(PASS as u64) as usize)
                 .rev()
-                .find(|&s| self.pass_blocks(s).is_some());
-            match s {
-                Some(s) => {
-                    self.fused_pass(dt, s)?;
+                .find_map(|s| Some((s, self.pass_blocks(s)?)));
+            match pass {
+                Some((s, len)) => {
+                    self.fused_pass(dt, s, len)?;
                     left -= s as u64;
                 }
                 None => {
@@ -310,8 +310,8 @@ impl HeatSolver {
 
     /// Block length for the `s`-step kernel, or None when it does not pay:
     /// not conduction-only, or the pattern's bandwidth is so wide that the
-    /// halo each block recomputes per intermediate step (2 bandwidths of rows)
-    /// would exceed 1/8 of it.
+    /// halo each block recomputes (2 (s - 1) bandwidths of rows at the first
+    /// step, fewer at the later ones) would exceed 1/8 of it.
     fn pass_blocks(&self, s: usize) -> Option<usize> {
         if !self.conduction_only() || s < 2 {
             return None;
@@ -397,16 +397,10 @@ impl HeatSolver {
     }
 
     /// `s` (2..=[`PASS`]) conduction-only forward-Euler steps in one pass over
-    /// the stencils (see the module notes). Bit-for-bit the result of `s`
-    /// [`Self::fused_step`]s.
-    fn fused_pass(&mut self, dt: f64, s: usize) -> Result<()> {
+    /// the stencils, in blocks of `len` rows from [`Self::pass_blocks`] (see
+    /// the module notes). Bit-for-bit the result of `s` [`Self::fused_step`]s.
+    fn fused_pass(&mut self, dt: f64, s: usize, len: usize) -> Result<()> {
         let n = self.len();
-        let Some(len) = self.pass_blocks(s) else {
-            for _ in 0..s {
-                self.fused_step(dt)?;
-            }
-            return Ok(());
-        };
         let reach = (s - 1) * self.bandwidth;
         let mut next = std::mem::take(&mut self.t_next);
         next.resize(n, 0.0);
@@ -463,7 +457,7 @@ impl HeatSolver {
         std::mem::swap(&mut self.t, &mut next);
         self.t_next = next;
         for _ in 0..s {
-            self.time += dt;
+            self.time += dt; // added step by step: the same time as s single steps
         }
         self.steps += s as u64;
         Ok(())
