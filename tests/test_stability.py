@@ -61,6 +61,10 @@ def test_direct_msph_form_is_reported_unstable():
     assert err.h_over_dx == pytest.approx(2.0, rel=0.1)
     assert len(err.particles) > 0
     assert "h/dx" in str(err)
+    # the implicit integrators too: Gershgorin cannot exclude the mode, the full check finds it
+    for integrator in ("crank_nicolson", "backward_euler"):
+        with pytest.raises(shsph.UnstableOperatorError):
+            p.solve(0.01, 1e-3, integrator)
 
 
 @pytest.mark.parametrize("case", [validation.bessel, validation.sin_sin])

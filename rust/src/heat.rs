@@ -534,6 +534,12 @@ impl HeatSolver {
     /// Spectrum of the conduction operator per unit heat capacity,
     /// A = C / (rho c_p), over the free particles.
     pub fn spectrum(&self) -> Spectrum {
+        let (scaled, free) = self.scaled_operator();
+        spectrum::estimate(&self.ops.neighbours, &scaled, &free)
+    }
+
+    /// A = C / (rho c_p) as weights over the neighbour list, and the free mask.
+    fn scaled_operator(&self) -> (Vec<f64>, Vec<bool>) {
         let nb = &self.ops.neighbours;
         let mut scaled = self.ops.weights.clone();
         for i in 0..self.t.len() {
@@ -541,8 +547,20 @@ impl HeatSolver {
                 scaled[k] /= self.rho[i] * self.cp[i];
             }
         }
-        let free: Vec<bool> = self.fixed.iter().map(|f| !f).collect();
-        spectrum::estimate(nb, &scaled, &free)
+        (scaled, self.fixed.iter().map(|f| !f).collect())
+    }
+
+    /// Whether Gershgorin's theorem alone proves that A has no growing mode:
+    /// every free row has `a_ii + sum_{j != i} |a_ij| <= 1e-12 max_i sum_j |a_ij|`
+    /// (0 up to round-off for an M-matrix stencil, the default Laplacian).
+    /// O(nnz): an implicit integrator (A-stable) needs nothing more, so it
+    /// skips the Arnoldi estimate of [`Self::check_stability`] (a 120-vector
+    /// Krylov basis and a Schur decomposition: tens of ms on small clouds).
+    /// `false` is no verdict: the full check decides.
+    pub fn growth_excluded(&self) -> bool {
+        let (scaled, free) = self.scaled_operator();
+        let (real, radius) = spectrum::gershgorin(&self.ops.neighbours, &scaled, &free);
+        radius.is_finite() && real <= 1e-12 * radius
     }
 
     /// Refuse an operator with a growing mode; otherwise return the spectrum

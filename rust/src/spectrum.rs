@@ -85,19 +85,15 @@ fn axpy_sub(a: &mut [f64], c: f64, b: &[f64]) {
         .for_each(|(x, y)| x.iter_mut().zip(y).for_each(|(p, q)| *p -= c * q));
 }
 
-/// Estimate the spectrum of `w` (over `nbrs`) restricted to `free` particles.
-pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
-    let n = nbrs.len();
-    let mut op = Restricted {
-        nbrs,
-        w,
-        free,
-        scale: 1.0,
-    };
-    let n_free = free.iter().filter(|&&f| f).count();
-    // Gershgorin bounds over free rows
+/// Gershgorin bounds of `w` (over `nbrs`) restricted to `free` particles:
+/// (`max_i w_ii + sum_{j != i} |w_ij|`, an upper bound on every eigenvalue's
+/// real part; `max_i |w_ii| + sum_{j != i} |w_ij|`, on the spectral radius),
+/// over free rows and columns. O(nnz), no iteration: enough to prove that an
+/// M-matrix stencil has no growing mode (its first bound is 0 up to round-off).
+/// (-inf, 0) when no particle is free.
+pub fn gershgorin(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> (f64, f64) {
     let (mut real_bound, mut radius_bound) = (f64::NEG_INFINITY, 0.0f64);
-    for i in (0..n).filter(|&i| free[i]) {
+    for i in (0..nbrs.len()).filter(|&i| free[i]) {
         let (mut diag, mut off_sum) = (0.0, 0.0);
         for k in nbrs.offsets()[i]..nbrs.offsets()[i + 1] {
             let j = nbrs.indices()[k] as usize;
@@ -110,6 +106,20 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
         real_bound = real_bound.max(diag + off_sum);
         radius_bound = radius_bound.max(diag.abs() + off_sum);
     }
+    (real_bound, radius_bound)
+}
+
+/// Estimate the spectrum of `w` (over `nbrs`) restricted to `free` particles.
+pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
+    let n = nbrs.len();
+    let mut op = Restricted {
+        nbrs,
+        w,
+        free,
+        scale: 1.0,
+    };
+    let n_free = free.iter().filter(|&&f| f).count();
+    let (real_bound, radius_bound) = gershgorin(nbrs, w, free);
     if n_free == 0 {
         return Spectrum {
             max_real: 0.0,

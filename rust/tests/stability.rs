@@ -109,6 +109,12 @@ fn default_laplacian_has_no_growing_mode() {
                 let ops = operator(&pts, ratio, n, geometry, LaplacianForm::Positive);
                 let s = spectrum::estimate(&ops.neighbours, &ops.laplacian, &free);
                 let scale = s.spectral_radius;
+                // Gershgorin alone proves it (what the implicit integrators rely on)
+                let (real, radius) = spectrum::gershgorin(&ops.neighbours, &ops.laplacian, &free);
+                assert!(
+                    real <= 1e-12 * radius && radius >= scale * (1.0 - 1e-9),
+                    "{kind} {geometry:?} h/dx {ratio}: Gershgorin {real:e} of {radius:e}"
+                );
                 assert!(
                     s.max_real <= 1e-10 * scale,
                     "{kind} {geometry:?} h/dx {ratio}: {}",
@@ -136,6 +142,9 @@ fn direct_msph_form_is_reported_unstable_where_it_is() {
         let s = spectrum::estimate(&ops.neighbours, &ops.laplacian, &free);
         if s.max_real > 1e-6 * s.spectral_radius {
             assert!(!s.mode_particles.is_empty());
+            // a growing mode is never excluded by the Gershgorin bound
+            let (real, radius) = spectrum::gershgorin(&ops.neighbours, &ops.laplacian, &free);
+            assert!(real >= s.max_real && real > 1e-12 * radius, "h/dx {ratio}: {real:e}");
             unstable.push(ratio);
         }
         println!(

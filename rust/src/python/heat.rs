@@ -23,6 +23,9 @@ pub struct HeatSolver {
     h_mean: f64,
     /// the spectrum, once checked (the operator is fixed)
     checked: Mutex<Option<Spectrum>>,
+    /// Gershgorin has shown that the operator has no growing mode (enough
+    /// for the implicit integrators; the spectrum itself is not estimated)
+    growth_excluded: Mutex<bool>,
 }
 
 fn poisoned(py: Python<'_>) -> PyErr {
@@ -49,26 +52,30 @@ impl HeatSolver {
             ));
         }
         let integ = Integrator::from_name(integrator).map_err(|e| core_err(py, e))?;
+        if !integ.is_explicit() {
+            // A-stable: only a growing mode is refused, and Gershgorin often
+            // excludes one without the Arnoldi estimate
+            self.check_growth(py)?;
+            return Ok((integ, 1));
+        }
         let spec = self.check(py)?;
         let mut sub = 1u64;
-        if integ.is_explicit() {
-            let limit = spec.stable_dt * integ.explicit_factor();
-            if dt > limit {
-                if !subcycle {
-                    return Err(core_err(
-                        py,
-                        CoreError::input(
-                            "dt",
-                            format!(
-                                "{dt:e} s exceeds the explicit stability limit {limit:.6e} s of \
-                                 this operator; use dt <= {limit:.6e}, subcycle=True, or an implicit \
-                                 integrator (\"backward_euler\", \"crank_nicolson\")"
-                            ),
+        let limit = spec.stable_dt * integ.explicit_factor();
+        if dt > limit {
+            if !subcycle {
+                return Err(core_err(
+                    py,
+                    CoreError::input(
+                        "dt",
+                        format!(
+                            "{dt:e} s exceeds the explicit stability limit {limit:.6e} s of \
+                             this operator; use dt <= {limit:.6e}, subcycle=True, or an implicit \
+                             integrator (\"backward_euler\", \"crank_nicolson\")"
                         ),
-                    ));
-                }
-                sub = (dt / (0.95 * limit)).ceil() as u64;
+                    ),
+                ));
             }
+            sub = (dt / (0.95 * limit)).ceil() as u64;
         }
         Ok((integ, sub))
     }
@@ -86,6 +93,29 @@ impl HeatSolver {
         let s = detached(py, None, move || solver.check_stability(h, d))?;
         *cache = Some(s.clone());
         Ok(s)
+    }
+
+    /// Refuse an operator with a growing mode (UnstableOperatorError), by the
+    /// Gershgorin bound where it suffices (cached), else the full check.
+    fn check_growth(&self, py: Python<'_>) -> PyResult<()> {
+        if self.checked.lock().map_err(|_| poisoned(py))?.is_some() {
+            return Ok(());
+        }
+        let mut excluded = self.growth_excluded.lock().map_err(|_| poisoned(py))?;
+        if *excluded {
+            return Ok(());
+        }
+        let proven = {
+            let guard = self.inner.lock().map_err(|_| poisoned(py))?;
+            let solver: &Core = &guard;
+            detached(py, None, move || Ok(solver.growth_excluded()))?
+        };
+        if proven {
+            *excluded = true;
+            return Ok(());
+        }
+        drop(excluded);
+        self.check(py).map(|_| ())
     }
 
     /// A copy of the solver and its 2D points, for a coupled Simulation.
@@ -177,6 +207,7 @@ impl HeatSolver {
             dim,
             h_mean,
             checked: Mutex::new(None),
+            growth_excluded: Mutex::new(false),
         })
     }
 
