@@ -144,7 +144,10 @@ fn direct_msph_form_is_reported_unstable_where_it_is() {
             assert!(!s.mode_particles.is_empty());
             // a growing mode is never excluded by the Gershgorin bound
             let (real, radius) = spectrum::gershgorin(&ops.neighbours, &ops.laplacian, &free);
-            assert!(real >= s.max_real && real > 1e-12 * radius, "h/dx {ratio}: {real:e}");
+            assert!(
+                real >= s.max_real && real > 1e-12 * radius,
+                "h/dx {ratio}: {real:e}"
+            );
             unstable.push(ratio);
         }
         println!(
