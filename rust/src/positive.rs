@@ -23,6 +23,8 @@
 //! onto j (T is even in r). This makes axis neighbourhoods symmetric, which is
 //! what cures the direct form's positive axis eigenvalues.
 
+use std::cell::RefCell;
+
 use crate::kernel::Kernel;
 use crate::moments::Neighbourhood;
 use crate::nnls;
@@ -30,6 +32,33 @@ use crate::operators::{Geometry, AXIS_TOLERANCE};
 
 /// Regularisation weight (dimensionless).
 const PENALTY: f64 = 1e-11;
+
+/// Per-thread buffers of [`laplacian_weights`], reused from particle to
+/// particle (no allocation per particle on the fast path).
+#[derive(Default)]
+struct Scratch {
+    /// candidate columns: neighbour slot, and scaled offset (D per column)
+    slots: Vec<usize>,
+    offs: Vec<f64>,
+    /// moment matrix (m x n, row-major), penalty, dual scaling
+    a: Vec<f64>,
+    reg: Vec<f64>,
+    d: Vec<f64>,
+    /// the dual Newton's weights, trial weights and active set
+    newton: Newton,
+}
+
+/// Buffers of [`dual_newton`].
+#[derive(Default)]
+struct Newton {
+    w: Vec<f64>,
+    wt: Vec<f64>,
+    active: Vec<bool>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
 
 /// Write particle i's Laplacian weights (physical units, one per neighbour
 /// slot, the diagonal at i's own slot). Returns the moment residual
@@ -41,12 +70,35 @@ pub fn laplacian_weights<const D: usize>(
     geometry: Geometry,
     out: &mut [f64],
 ) -> f64 {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => weights_into::<D>(kernel, i, nb, geometry, out, &mut scratch),
+        // not reached (no re-entry), but never a panic: fresh buffers
+        Err(_) => weights_into::<D>(kernel, i, nb, geometry, out, &mut Scratch::default()),
+    })
+}
+
+fn weights_into<const D: usize>(
+    kernel: &Kernel,
+    i: usize,
+    nb: &Neighbourhood<'_, D>,
+    geometry: Geometry,
+    out: &mut [f64],
+    scratch: &mut Scratch,
+) -> f64 {
     let h = nb.h;
     let axi = geometry == Geometry::Axisymmetric && D == 2;
     let r_i = nb.xi[0];
     let on_axis = axi && r_i <= AXIS_TOLERANCE * h;
-    // candidate columns: (slot, scaled offset)
-    let mut cols: Vec<(usize, [f64; D])> = Vec::with_capacity(2 * nb.neighbours.len());
+    let Scratch {
+        slots,
+        offs,
+        a,
+        reg,
+        d,
+        newton,
+    } = scratch;
+    slots.clear();
+    offs.clear();
     let mut self_slot = 0;
     for (slot, &j) in nb.neighbours.iter().enumerate() {
         let xj = &nb.points[j as usize];
@@ -57,19 +109,21 @@ pub fn laplacian_weights<const D: usize>(
         if j as usize == i {
             self_slot = slot;
         } else if s.iter().any(|&x| x != 0.0) {
-            cols.push((slot, s)); // coincident points exchange nothing
+            slots.push(slot); // coincident points exchange nothing
+            offs.extend_from_slice(&s);
         }
         if axi && xj[0] > 0.0 {
             // ghost at (-r_j, z_j)
             let mut g = s;
             g[0] = (-xj[0] - nb.xi[0]) / h;
             if g.iter().map(|x| x * x).sum::<f64>() <= 4.0 {
-                cols.push((slot, g));
+                slots.push(slot);
+                offs.extend_from_slice(&g);
             }
         }
     }
     out.fill(0.0);
-    let n = cols.len();
+    let n = slots.len();
     if n == 0 {
         return f64::INFINITY;
     }
@@ -81,23 +135,23 @@ pub fn laplacian_weights<const D: usize>(
     // would be lost to the penalty. Floored at 1e-6 h, below which a
     // neighbourhood is degenerate and its weights (~ 1 / extent^2) would
     // overflow; there the regularised least-squares point is taken.
-    let extent = cols
-        .iter()
-        .map(|(_, s)| s.iter().map(|x| x * x).sum::<f64>())
+    let extent = offs
+        .chunks_exact(D)
+        .map(|s| s.iter().map(|x| x * x).sum::<f64>())
         .fold(0.0f64, f64::max)
         .sqrt();
     let shrink = extent.clamp(1e-6, 1.0);
     let ell = h * shrink;
     if shrink < 1.0 {
-        for (_, s) in cols.iter_mut() {
-            s.iter_mut().for_each(|x| *x /= shrink);
-        }
+        offs.iter_mut().for_each(|x| *x /= shrink);
     }
     let m = D + D * (D + 1) / 2;
-    let mut a = vec![0.0; m * n];
-    let mut b = vec![0.0; m];
-    let mut reg = vec![0.0; n];
-    for (c, (_, s)) in cols.iter().enumerate() {
+    a.clear();
+    a.resize(m * n, 0.0);
+    reg.clear();
+    reg.resize(n, 0.0);
+    let w0 = kernel.radial_q2(0.0).0;
+    for (c, s) in offs.chunks_exact(D).enumerate() {
         let mut row = 0;
         for a_ in 0..D {
             a[row * n + c] = s[a_];
@@ -110,10 +164,11 @@ pub fn laplacian_weights<const D: usize>(
             }
         }
         let q2: f64 = s.iter().map(|x| x * x).sum::<f64>() * shrink * shrink;
-        let w = kernel.radial_q2(q2).0 / kernel.radial_q2(0.0).0;
+        let w = kernel.radial_q2(q2).0 / w0;
         reg[c] = PENALTY / (w + 1e-2).powi(2);
     }
     // right-hand sides (scaled by ell^2)
+    let mut b = [0.0; 9];
     if axi && !on_axis {
         b[0] = ell / r_i;
     }
@@ -126,16 +181,21 @@ pub fn laplacian_weights<const D: usize>(
             row += 1;
         }
     }
+    let b = &b[..m];
     // fast path: the exactly consistent minimum-penalty stencil from its
     // m-dimensional dual (feasible neighbourhoods); otherwise the NNLS point
-    let d: Vec<f64> = reg.iter().map(|r| PENALTY / r).collect();
-    let (w, residual) = match dual_newton(&a, m, n, &b, &d) {
-        Some(w) => (w, 0.0),
-        None => nnls::solve(&a, m, n, &b, &reg),
+    d.clear();
+    d.extend(reg.iter().map(|r| PENALTY / r));
+    let fallback;
+    let (w, residual): (&[f64], f64) = if dual_newton(a, m, n, b, d, newton) {
+        (&newton.w, 0.0)
+    } else {
+        fallback = nnls::solve(a, m, n, b, reg);
+        (&fallback.0, fallback.1)
     };
     let inv_ell2 = 1.0 / (ell * ell);
     let mut diag = 0.0;
-    for (c, (slot, _)) in cols.iter().enumerate() {
+    for (c, slot) in slots.iter().enumerate() {
         let wij = w[c] * inv_ell2;
         out[*slot] += wij;
         diag -= wij;
@@ -150,67 +210,90 @@ pub fn laplacian_weights<const D: usize>(
 /// (semismooth: the Jacobian sums `d_j a_j a_j^T` over the active columns),
 /// with a backtracking line search. `None` when it does not converge to a
 /// relative residual of 1e-12 (an infeasible, one-sided neighbourhood).
-fn dual_newton(a: &[f64], m: usize, n: usize, b: &[f64], d: &[f64]) -> Option<Vec<f64>> {
-    const M: usize = 9; // up to 3D
-    if m > M {
-        return None;
+/// The weights are left in `buf.w` when it returns true.
+fn dual_newton(a: &[f64], m: usize, n: usize, b: &[f64], d: &[f64], buf: &mut Newton) -> bool {
+    // the system's size as a constant, so its loops unroll (1D, 2D, 3D)
+    match m {
+        2 => dual_newton_m::<2>(a, n, b, d, buf),
+        5 => dual_newton_m::<5>(a, n, b, d, buf),
+        9 => dual_newton_m::<9>(a, n, b, d, buf),
+        _ => None,
     }
+    .is_some()
+}
+
+/// [`dual_newton`] for m = M moment conditions. Each accepted line-search
+/// trial's weights and residual are the next iteration's (not recomputed).
+fn dual_newton_m<const M: usize>(
+    a: &[f64],
+    n: usize,
+    b: &[f64],
+    d: &[f64],
+    buf: &mut Newton,
+) -> Option<()> {
     let bnorm = b.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-300);
     let col = |j: usize, r: usize| a[r * n + j];
     // w(lambda), written into a buffer reused by every iteration
     let weights = |lam: &[f64; M], w: &mut Vec<f64>| {
         w.clear();
         w.extend((0..n).map(|j| {
-            let s: f64 = (0..m).map(|r| col(j, r) * lam[r]).sum();
+            let s: f64 = (0..M).map(|r| col(j, r) * lam[r]).sum();
             d[j] * s.max(0.0)
         }));
     };
-    let (mut w, mut wt) = (Vec::with_capacity(n), Vec::with_capacity(n));
     let residual = |w: &[f64]| -> [f64; M] {
         let mut f = [0.0; M];
-        for r in 0..m {
-            f[r] = (0..n).map(|j| col(j, r) * w[j]).sum::<f64>() - b[r];
+        for r in 0..M {
+            f[r] = a[r * n..(r + 1) * n]
+                .iter()
+                .zip(w)
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
+                - b[r];
         }
         f
     };
-    let norm = |f: &[f64; M]| f[..m].iter().map(|x| x * x).sum::<f64>().sqrt();
-    // start from the unconstrained solution (every column active)
+    let norm = |f: &[f64; M]| f.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // start from lambda = 0: w = 0, residual -b, and every column active
+    // (the first Newton step is the unconstrained solution)
     let mut lam = [0.0; M];
-    let mut active = vec![true; n];
+    let Newton { w, wt, active } = buf;
+    w.clear();
+    w.resize(n, 0.0);
+    active.clear();
+    active.resize(n, true);
+    let mut f = [0.0; M];
+    f.iter_mut().zip(b).for_each(|(x, y)| *x = -y);
+    let mut fn0 = norm(&f);
     for _ in 0..40 {
+        if fn0 <= 1e-12 * bnorm {
+            return Some(());
+        }
         let mut jac = [[0.0; M]; M];
         for j in (0..n).filter(|&j| active[j]) {
-            for p in 0..m {
-                for q in 0..m {
+            for p in 0..M {
+                for q in 0..M {
                     jac[p][q] += d[j] * col(j, p) * col(j, q);
                 }
             }
         }
-        weights(&lam, &mut w);
-        let f = if lam.iter().all(|&x| x == 0.0) {
-            let mut f = [0.0; M];
-            f[..m].iter_mut().zip(b).for_each(|(x, y)| *x = -y);
-            f
-        } else {
-            residual(&w)
-        };
-        let fn0 = norm(&f);
-        if fn0 <= 1e-12 * bnorm {
-            return Some(w);
-        }
-        let step = solve_small::<M>(&jac, &f, m)?;
+        let step = solve_small::<M>(&jac, &f, M)?;
         let mut t = 1.0;
         loop {
             let mut trial = lam;
-            for r in 0..m {
+            for r in 0..M {
                 trial[r] -= t * step[r];
             }
-            weights(&trial, &mut wt);
-            if norm(&residual(&wt)) < (1.0 - 1e-4 * t) * fn0 || t < 1e-6 {
+            weights(&trial, wt);
+            let ft = residual(wt);
+            let fnt = norm(&ft);
+            if fnt < (1.0 - 1e-4 * t) * fn0 || t < 1e-6 {
                 lam = trial;
                 for j in 0..n {
                     active[j] = wt[j] > 0.0;
                 }
+                std::mem::swap(w, wt);
+                (f, fn0) = (ft, fnt);
                 break;
             }
             t *= 0.5;
