@@ -44,6 +44,16 @@ def results() -> dict[str, np.ndarray]:
         dt: float | str = "auto" if integrator in ("forward_euler", "ssp_rk3") else 1e-3
         t, _, _ = problem.solve(0.02, dt=dt, integrator=integrator)
         out[f"heat/{integrator}"] = t
+    # more particles than one parallel block (sparse.rs BLOCK = 16384): the
+    # implicit solve's mat-vecs, updates and block-ordered dot products in parallel
+    big = lattice(0.0, 1.0, 0.0, 1.0, 1 / 140)
+    rim = (big[:, 0] < 1e-9) | (big[:, 0] > 1 - 1e-9) | (big[:, 1] < 1e-9) | (big[:, 1] > 1 - 1e-9)
+    large = HeatProblem(
+        big, 1.2 / 140, 1.0, 1.0, 1.0, 1.0 + np.sin(np.pi * big[:, 0]) * np.sin(np.pi * big[:, 1]), fixed=rim
+    )
+    assert big.shape[0] > 16384
+    for integrator in ("backward_euler", "crank_nicolson"):
+        out[f"heat_large/{integrator}"] = large.solve(2e-3, dt=1e-3, integrator=integrator)[0]
     for temperature in ("prescribed", "solved"):
         extra = {"temperature": "solved"} if temperature == "solved" else {}
         res = shsph.run(shsph.cases.centrifugal_thermite(t_end=0.1, **extra))

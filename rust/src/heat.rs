@@ -443,39 +443,49 @@ impl HeatSolver {
 
     /// (I - c A) x = rhs on free rows, x = rhs on fixed rows, A = C / (rho c_p),
     /// by Jacobi-preconditioned BiCGStab to a relative residual of 1e-12.
+    /// The mat-vecs and vector updates run in parallel (for more than
+    /// [`sparse::BLOCK`] particles) and the dot products add fixed blocks in
+    /// order: the same bits for any thread count.
     fn solve_implicit(&self, c: f64, rhs: &[f64], mut x: Vec<f64>) -> Result<Vec<f64>> {
+        use crate::sparse::{self, dot, update};
         let n = rhs.len();
         let nb = &self.ops.neighbours;
         let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
-        let mut diag = vec![1.0; n];
-        for i in 0..n {
-            if self.fixed[i] {
-                continue;
-            }
-            for k in off[i]..off[i + 1] {
-                if idx[k] as usize == i {
-                    diag[i] -= c * w[k] / (self.rho[i] * self.cp[i]);
-                }
-            }
-        }
-        let apply = |v: &[f64], out: &mut [f64]| {
-            for i in 0..n {
+        // c / (rho c_p) per free row; fixed rows are x_i = rhs_i
+        let scale: Vec<f64> = (0..n)
+            .map(|i| {
                 if self.fixed[i] {
-                    out[i] = v[i];
-                    continue;
+                    0.0
+                } else {
+                    c / (self.rho[i] * self.cp[i])
                 }
-                let mut s = 0.0;
-                for k in off[i]..off[i + 1] {
-                    s += w[k] * v[idx[k] as usize];
+            })
+            .collect();
+        let mut diag = vec![1.0; n];
+        update(&mut diag, |i, d| {
+            let own: f64 = (off[i]..off[i + 1])
+                .filter(|&k| idx[k] as usize == i)
+                .map(|k| w[k])
+                .sum();
+            d - scale[i] * own
+        });
+        let mut lap = vec![0.0; n];
+        let fixed = &self.fixed;
+        let mut apply = |v: &[f64], out: &mut [f64]| {
+            sparse::apply(nb, w, v, &mut lap);
+            let lap = &lap;
+            update(out, |i, _| {
+                if fixed[i] {
+                    v[i]
+                } else {
+                    v[i] - scale[i] * lap[i]
                 }
-                out[i] = v[i] - c * s / (self.rho[i] * self.cp[i]);
-            }
+            });
         };
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let bnorm = dot(rhs, rhs).sqrt().max(1e-300);
-        let mut ax = vec![0.0; n];
-        apply(&x, &mut ax);
-        let mut r: Vec<f64> = (0..n).map(|i| rhs[i] - ax[i]).collect();
+        let mut r = vec![0.0; n];
+        apply(&x, &mut r);
+        update(&mut r, |i, ax| rhs[i] - ax);
         let mut r0 = r.clone();
         let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
         let (mut v, mut p) = (vec![0.0; n], vec![0.0; n]);
@@ -498,23 +508,17 @@ impl HeatSolver {
             }
             let beta = (rho_new / rho) * (alpha / omega);
             rho = rho_new;
-            for i in 0..n {
-                p[i] = r[i] + beta * (p[i] - omega * v[i]);
-                y[i] = p[i] / diag[i];
-            }
+            update(&mut p, |i, pi| r[i] + beta * (pi - omega * v[i]));
+            update(&mut y, |i, _| p[i] / diag[i]);
             apply(&y, &mut v);
             alpha = rho / dot(&r0, &v);
-            for i in 0..n {
-                s[i] = r[i] - alpha * v[i];
-                z[i] = s[i] / diag[i];
-            }
+            update(&mut s, |i, _| r[i] - alpha * v[i]);
+            update(&mut z, |i, _| s[i] / diag[i]);
             apply(&z, &mut t);
             let tt = dot(&t, &t);
             omega = if tt > 0.0 { dot(&t, &s) / tt } else { 0.0 };
-            for i in 0..n {
-                x[i] += alpha * y[i] + omega * z[i];
-                r[i] = s[i] - omega * t[i];
-            }
+            update(&mut x, |i, xi| xi + (alpha * y[i] + omega * z[i]));
+            update(&mut r, |i, _| s[i] - omega * t[i]);
             if !alpha.is_finite() || !omega.is_finite() {
                 break;
             }

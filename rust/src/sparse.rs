@@ -87,6 +87,43 @@ pub fn apply_blocked(nbrs: &NeighbourList, weights: &[f64], m: usize, f: &[f64],
     }
 }
 
+/// Entries per parallel block of the vector operations: fixed, so a dot
+/// product (block sums added in block order) is the same for any thread count.
+pub const BLOCK: usize = 1 << 14;
+
+/// `sum_i a_i b_i`: blocks of [`BLOCK`] summed in parallel, then added in
+/// block order (one block, no thread hand-off, for short vectors).
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let block = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
+    if a.len() <= BLOCK {
+        return block(a, b);
+    }
+    a.par_chunks(BLOCK)
+        .zip(b.par_chunks(BLOCK))
+        .map(|(x, y)| block(x, y))
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum()
+}
+
+/// `out_i = f(i, out_i)` for every i, in parallel blocks of [`BLOCK`] (in
+/// one thread for short vectors): element-wise, so the same for any thread
+/// count.
+pub fn update(out: &mut [f64], f: impl Fn(usize, f64) -> f64 + Sync) {
+    let rows = |c: usize, chunk: &mut [f64]| {
+        for (k, o) in chunk.iter_mut().enumerate() {
+            *o = f(c * BLOCK + k, *o);
+        }
+    };
+    if out.len() <= BLOCK {
+        rows(0, out);
+    } else {
+        out.par_chunks_mut(BLOCK)
+            .enumerate()
+            .for_each(|(c, chunk)| rows(c, chunk));
+    }
+}
+
 /// Split `data` into consecutive mutable pieces, piece c covering
 /// `bounds[c] * stride .. bounds[c + 1] * stride`.
 pub fn split_by<'a, T>(data: &'a mut [T], bounds: &[usize], stride: usize) -> Vec<&'a mut [T]> {

@@ -16,6 +16,7 @@ use nalgebra::{DMatrix, Schur};
 use rayon::prelude::*;
 
 use crate::neighbours::NeighbourList;
+use crate::sparse::{self, dot};
 
 /// What [`estimate`] finds.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,18 +66,9 @@ impl Restricted<'_> {
     }
 }
 
-/// Entries per parallel block of the vector operations. Fixed, so the sums
-/// (block sums added in block order) are the same for any thread count.
-const BLOCK: usize = 1 << 14;
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_chunks(BLOCK)
-        .zip(b.par_chunks(BLOCK))
-        .map(|(x, y)| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>())
-        .collect::<Vec<f64>>()
-        .iter()
-        .sum()
-}
+/// Entries per parallel block of the vector operations (the block of
+/// [`sparse::dot`], so its sums are the same for any thread count).
+const BLOCK: usize = sparse::BLOCK;
 
 /// `a -= c b`, in parallel.
 fn axpy_sub(a: &mut [f64], c: f64, b: &[f64]) {
