@@ -19,6 +19,7 @@
 //! T > 0 (it cannot overflow). Any non-finite temperature stops the run with
 //! [`CoreError::Numerical`]. SI units: K, s, m, J/kg, W/(m K), J/mol.
 
+use crate::banded::{self, BandedLu};
 use crate::cloud::broadcast;
 use crate::conduction::{Conduction, ConductionForm};
 use crate::error::{CoreError, Result};
@@ -102,6 +103,9 @@ pub struct HeatSolver {
     inv_cap: Vec<f64>,
     /// largest |j - i| in the stencil pattern (decides the multi-step kernel)
     bandwidth: usize,
+    /// the implicit steps' `I - c A` factored (banded LU), for one c: None
+    /// inside when it is not factored (too large, not diagonally dominant)
+    direct: Option<(f64, Option<BandedLu>)>,
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
@@ -215,6 +219,7 @@ impl HeatSolver {
             measure,
             inv_cap,
             bandwidth,
+            direct: None,
             t_next: Vec::new(),
             halo: Vec::new(),
             stages: Default::default(),
@@ -420,8 +425,16 @@ impl HeatSolver {
                     };
                     self.a[i] = (self.a[i] + dt * a1[i]).min(1.0);
                 }
-                let guess = self.t.clone();
-                match self.solve_implicit(theta * dt, &rhs, guess) {
+                let c = theta * dt;
+                self.factor_implicit(c);
+                let solved = match &self.direct {
+                    Some((_, Some(lu))) => {
+                        lu.solve(&mut rhs);
+                        Ok(rhs)
+                    }
+                    _ => self.solve_implicit(c, &rhs, self.t.clone()),
+                };
+                match solved {
                     Ok(t) => {
                         self.t = t;
                         self.released += rel * dt;
@@ -439,6 +452,45 @@ impl HeatSolver {
         self.time += dt;
         self.steps += 1;
         self.check_finite()
+    }
+
+    /// Factor `I - c A` (free rows; fixed rows are the identity) as a banded
+    /// LU for the steps that follow, where [`banded::worth_factoring`] says
+    /// the band is small enough and every free row is strictly diagonally
+    /// dominant (elimination without pivoting is then stable; true of the
+    /// default M-matrix Laplacian for any c > 0). Kept until c changes.
+    fn factor_implicit(&mut self, c: f64) {
+        if matches!(self.direct, Some((k, _)) if k == c) {
+            return;
+        }
+        let n = self.t.len();
+        let bw = self.bandwidth;
+        let nb = &self.ops.neighbours;
+        let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
+        let scale = |i: usize| c / (self.rho[i] * self.cp[i]);
+        let dominant = (0..n).filter(|&i| !self.fixed[i]).all(|i| {
+            let (mut own, mut others) = (0.0, 0.0);
+            for k in off[i]..off[i + 1] {
+                if idx[k] as usize == i {
+                    own += w[k];
+                } else {
+                    others += w[k].abs();
+                }
+            }
+            (1.0 - scale(i) * own).abs() > scale(i) * others
+        });
+        let lu = (banded::worth_factoring(n, bw, bw) && dominant)
+            .then(|| {
+                BandedLu::factor(n, bw, bw, |i| {
+                    let (fixed, s) = (self.fixed[i], scale(i));
+                    let entries = (off[i]..off[i + 1])
+                        .filter(move |_| !fixed)
+                        .map(move |k| (idx[k] as usize, -s * w[k]));
+                    std::iter::once((i, 1.0)).chain(entries)
+                })
+            })
+            .flatten();
+        self.direct = Some((c, lu));
     }
 
     /// (I - c A) x = rhs on free rows, x = rhs on fixed rows, A = C / (rho c_p),
@@ -633,5 +685,104 @@ impl Integrator {
     /// (SSP-RK3's region contains forward Euler's, CFL coefficient 1).
     pub fn explicit_factor(self) -> f64 {
         1.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A side x side lattice on the unit square, rim held fixed, density
+    /// varying across it (so c / (rho c_p) differs from row to row).
+    fn lattice_solver(side: usize) -> HeatSolver {
+        let dx = 1.0 / (side - 1) as f64;
+        let mut points = Vec::new();
+        for j in 0..side {
+            for i in 0..side {
+                points.extend([i as f64 * dx, j as f64 * dx]);
+            }
+        }
+        let n = side * side;
+        let rim = |k: usize| {
+            let (i, j) = (k % side, k / side);
+            i == 0 || j == 0 || i == side - 1 || j == side - 1
+        };
+        HeatSolver::new(HeatSetup {
+            points: points.clone(),
+            dim: 2,
+            h: vec![1.2 * dx],
+            options: StencilOptions::default(),
+            form: ConductionForm::Positive,
+            rho: (0..n).map(|k| 1.0 + points[2 * k]).collect(),
+            cp: vec![1.0],
+            conductivity: vec![1.0],
+            initial: (0..n)
+                .map(|k| 1.0 + (3.0 * points[2 * k + 1]).sin())
+                .collect(),
+            conversion: vec![1.0],
+            reaction: None,
+            fixed: (0..n).map(rim).collect(),
+            area_per_volume: vec![],
+            losses: Losses {
+                h_conv: vec![0.0],
+                emissivity: vec![0.0],
+                ambient: 300.0,
+            },
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn banded_and_iterative_implicit_solves_agree() {
+        let mut s = lattice_solver(17);
+        let n = s.t.len();
+        // c far beyond the explicit limit (dx^2 / 4 ~ 1e-3): a stiff system
+        for c in [1e-4, 0.05] {
+            s.factor_implicit(c);
+            let Some((_, Some(lu))) = &s.direct else {
+                panic!("c = {c}: a small M-matrix system should be factored");
+            };
+            let rhs: Vec<f64> = (0..n).map(|i| 1.0 + (i as f64 * 0.7).cos()).collect();
+            let mut direct = rhs.clone();
+            lu.solve(&mut direct);
+            let iterative = s.solve_implicit(c, &rhs, rhs.clone()).unwrap();
+            let scale = direct.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let diff = direct
+                .iter()
+                .zip(&iterative)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff <= 1e-10 * scale, "c = {c}: {diff:e}");
+            // fixed rows are x = rhs exactly
+            assert!((0..n).filter(|&i| s.fixed[i]).all(|i| direct[i] == rhs[i]));
+        }
+        // a growing-mode operator is not factored: its rows are not dominant
+        let mut s = lattice_solver(9);
+        s.ops.weights.iter_mut().for_each(|w| *w = -*w);
+        s.factor_implicit(0.05);
+        assert!(matches!(s.direct, Some((_, None))));
+    }
+
+    #[test]
+    fn crank_nicolson_steps_use_the_factor_and_match_bicgstab() {
+        let mut direct = lattice_solver(13);
+        let mut iterative = direct.clone();
+        for _ in 0..5 {
+            direct.step_with(Integrator::CrankNicolson, 0.01).unwrap();
+        }
+        assert!(matches!(direct.direct, Some((c, Some(_))) if c == 0.005));
+        // the same steps through BiCGStab: a band the size rule refuses
+        iterative.bandwidth = usize::MAX / 4;
+        for _ in 0..5 {
+            iterative
+                .step_with(Integrator::CrankNicolson, 0.01)
+                .unwrap();
+        }
+        assert!(matches!(iterative.direct, Some((_, None))));
+        let diff = direct
+            .t
+            .iter()
+            .zip(&iterative.t)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(diff <= 1e-10, "{diff:e}");
     }
 }

@@ -8,6 +8,7 @@
 //! per-particle [`moments`] systems -> [`operators::Stencils`] -> sparse
 //! mat-vecs ([`sparse`]).
 
+pub mod banded;
 pub mod cloud;
 pub mod conduction;
 pub mod error;

@@ -1,0 +1,167 @@
+//! Banded LU: a direct solver for the implicit heat steps of small clouds.
+//!
+//! Crank-Nicolson and backward Euler solve `(I - c A) x = rhs` with the same
+//! matrix at every step of a run. On a cloud whose particles are numbered
+//! row by row (a lattice) the matrix is banded, `kl` diagonals below and `ku`
+//! above, and Gaussian elimination confined to the band costs `n kl ku` once;
+//! every step is then two triangular sweeps, `2 n (kl + ku)`, instead of tens
+//! of BiCGStab iterations. It is used only where that pays (see
+//! [`worth_factoring`]) and only without pivoting, which is stable because the
+//! caller checks strict row diagonal dominance first (Wilkinson: elimination
+//! of a diagonally dominant matrix keeps every pivot dominant, growth <= 2).
+//! Serial, so the same bits for any thread count.
+
+/// Largest `n kl ku` (multiply-adds of the factorisation, ~10-30 ms here)
+/// and band storage (`n (kl + ku + 1)` doubles, 64 MiB) worth factoring.
+const MAX_WORK: f64 = 3e7;
+const MAX_BYTES: f64 = 64.0 * 1024.0 * 1024.0;
+
+/// Whether a band of `kl`, `ku` diagonals on `n` rows is small enough to
+/// factor (a fixed rule of the size alone, so a run's path, and its bits, do
+/// not depend on how its steps are split into calls).
+pub fn worth_factoring(n: usize, kl: usize, ku: usize) -> bool {
+    let (n, kl, ku) = (n as f64, kl as f64, ku as f64);
+    n * kl.max(1.0) * ku.max(1.0) <= MAX_WORK && n * (kl + ku + 1.0) * 8.0 <= MAX_BYTES
+}
+
+/// An n x n band matrix factored in place as L U (unit lower L), row-major:
+/// row i holds columns `i - kl ..= i + ku` at `data[i * width + (j + kl - i)]`.
+#[derive(Debug, Clone)]
+pub struct BandedLu {
+    n: usize,
+    kl: usize,
+    ku: usize,
+    data: Vec<f64>,
+}
+
+impl BandedLu {
+    /// Factor the matrix whose row i has the entries `row(i)` (column, value;
+    /// repeated columns add; every column within `kl` below / `ku` above i).
+    /// `None` on a pivot that is not finite or is below 1e-14 of its row's
+    /// largest entry (the caller falls back to an iterative solve).
+    pub fn factor<I>(n: usize, kl: usize, ku: usize, row: impl Fn(usize) -> I) -> Option<Self>
+    where
+        I: Iterator<Item = (usize, f64)>,
+    {
+        let width = kl + ku + 1;
+        let mut data = vec![0.0; n * width];
+        for i in 0..n {
+            for (j, v) in row(i) {
+                if j + kl < i || j > i + ku {
+                    return None; // outside the band the caller measured
+                }
+                data[i * width + (j + kl - i)] += v;
+            }
+        }
+        for k in 0..n {
+            let pk = k * width + kl; // (k, k)
+            let pivot = data[pk];
+            let size = data[k * width..(k + 1) * width]
+                .iter()
+                .fold(0.0f64, |m, x| m.max(x.abs()));
+            if !(pivot.is_finite() && pivot.abs() > 1e-14 * size) {
+                return None;
+            }
+            let last = (k + ku).min(n - 1);
+            for i in k + 1..=(k + kl).min(n - 1) {
+                let ik = i * width + (k + kl - i);
+                let l = data[ik] / pivot;
+                data[ik] = l;
+                if l == 0.0 {
+                    continue;
+                }
+                // row i, columns k+1..=last, minus l times row k's
+                let ri = i * width + (k + 1 + kl - i);
+                let rk = pk + 1;
+                let len = last - k;
+                let (head, tail) = data.split_at_mut(ri);
+                for (a, b) in tail[..len].iter_mut().zip(&head[rk..rk + len]) {
+                    *a -= l * b;
+                }
+            }
+        }
+        Some(Self { n, kl, ku, data })
+    }
+
+    /// Overwrite `b` (length n) with the solution of (L U) x = b.
+    pub fn solve(&self, b: &mut [f64]) {
+        let (n, kl, ku, w) = (self.n, self.kl, self.ku, self.kl + self.ku + 1);
+        for i in 0..n {
+            let first = i.saturating_sub(kl);
+            let row = &self.data[i * w + (first + kl - i)..i * w + kl];
+            let s: f64 = row.iter().zip(&b[first..i]).map(|(l, x)| l * x).sum();
+            b[i] -= s;
+        }
+        for i in (0..n).rev() {
+            let last = (i + ku).min(n - 1);
+            let row = &self.data[i * w + kl + 1..i * w + kl + 1 + (last - i)];
+            let s: f64 = row.iter().zip(&b[i + 1..=last]).map(|(u, x)| u * x).sum();
+            b[i] = (b[i] - s) / self.data[i * w + kl];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random diagonally dominant band matrix: entries (i, j, v).
+    fn matrix(n: usize, kl: usize, ku: usize, seed: u64) -> Vec<Vec<(usize, f64)>> {
+        let mut state = seed;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        (0..n)
+            .map(|i| {
+                let mut row: Vec<(usize, f64)> = (i.saturating_sub(kl)..=(i + ku).min(n - 1))
+                    .filter(|&j| j != i)
+                    .map(|j| (j, next()))
+                    .collect();
+                let off: f64 = row.iter().map(|(_, v)| v.abs()).sum();
+                row.push((i, 1.0 + off + next().abs()));
+                row
+            })
+            .collect()
+    }
+
+    #[test]
+    fn solves_band_systems_to_round_off() {
+        for (n, kl, ku) in [(1, 0, 0), (7, 2, 3), (50, 5, 1), (200, 13, 13), (64, 0, 4)] {
+            let a = matrix(n, kl, ku, 9 + n as u64);
+            let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin() + 2.0).collect();
+            let mut b: Vec<f64> = a
+                .iter()
+                .map(|row| row.iter().map(|&(j, v)| v * x[j]).sum())
+                .collect();
+            let lu = BandedLu::factor(n, kl, ku, |i| a[i].iter().copied()).unwrap();
+            lu.solve(&mut b);
+            let err = b
+                .iter()
+                .zip(&x)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f64::max);
+            assert!(err < 1e-13, "n {n} kl {kl} ku {ku}: {err:e}");
+        }
+    }
+
+    #[test]
+    fn refuses_what_it_cannot_factor() {
+        // an entry outside the stated band
+        assert!(
+            BandedLu::factor(3, 0, 1, |i| [(i, 1.0), ((i + 2) % 3, 0.1)].into_iter()).is_none()
+        );
+        // a zero pivot: [[0, 1], [1, 0]] needs pivoting
+        assert!(BandedLu::factor(2, 1, 1, |i| [(1 - i, 1.0)].into_iter()).is_none());
+        assert!(BandedLu::factor(2, 1, 1, |i| [(i, f64::NAN)].into_iter()).is_none());
+    }
+
+    #[test]
+    fn the_size_rule() {
+        assert!(worth_factoring(1681, 84, 84));
+        assert!(!worth_factoring(90_601, 602, 602));
+        assert!(!worth_factoring(100_000_000, 0, 0)); // storage
+    }
+}
