@@ -230,3 +230,56 @@ def test_solve_in_chunks_is_bit_identical_to_one_advance():
     solver = problem.solver()
     solver.advance(steps, dt)
     assert np.array_equal(temp, solver.temperature())
+
+
+def _shuffled_problems(h_ratio=1.2, walls=True, **kwargs):
+    """The same heat problem on a lattice listed row by row and shuffled."""
+    n = 24
+    pts = lattice(0.0, 1.0, 0.0, 1.0, 1 / n)
+    rim = (pts[:, 0] < 1e-9) | (pts[:, 0] > 1 - 1e-9) | (pts[:, 1] < 1e-9) | (pts[:, 1] > 1 - 1e-9)
+    init = 300.0 + 100.0 * np.sin(np.pi * pts[:, 0]) * np.sin(np.pi * pts[:, 1])
+    rho = 1.0 + pts[:, 0]  # per particle: must follow its particle
+    perm = np.random.default_rng(5).permutation(len(pts))
+
+    def make(order):
+        extra = {k: (v[order] if isinstance(v, np.ndarray) else v) for k, v in kwargs.items()}
+        fixed = rim[order] if walls else None
+        return HeatProblem(pts[order], h_ratio / n, rho[order], 1.0, 1.0, init[order], fixed=fixed, **extra)
+
+    return make(np.arange(len(pts))), make(perm), perm
+
+
+@pytest.mark.parametrize("integrator", ["forward_euler", "ssp_rk3", "crank_nicolson", "backward_euler"])
+def test_a_shuffled_cloud_gives_the_same_bits_in_its_own_order(integrator):
+    # the solver renumbers particles in bands along the longest axis: a
+    # shuffled lattice is renumbered row by row, as the ordered one is
+    ordered, shuffled, perm = _shuffled_problems()
+    dt: float | str = "auto" if integrator in ("forward_euler", "ssp_rk3") else 2e-3
+    a = ordered.solve(0.01, dt, integrator)[0]
+    b = shuffled.solve(0.01, dt, integrator)[0]
+    assert np.array_equal(b, a[perm])
+    assert ordered.solver().stability() == shuffled.solver().stability()
+
+
+def test_a_shuffled_cloud_names_the_input_particle_in_errors():
+    # one particle radiates to 0 K far faster than conduction can follow
+    n_pts = 25 * 25
+    area = np.zeros(n_pts)
+    ordered, _, perm = _shuffled_problems()
+    bad = int(np.flatnonzero(~np.asarray(ordered.fixed))[100])
+    area[bad] = 1e9
+    ordered, shuffled, perm = _shuffled_problems(area_per_volume=area, emissivity=1.0, ambient=1.0)
+    with pytest.raises(shsph.NumericalError) as one:
+        ordered.solve(0.01, "auto")
+    with pytest.raises(shsph.NumericalError) as two:
+        shuffled.solve(0.01, "auto")
+    assert one.value.particle == bad
+    assert perm[two.value.particle] == bad
+    assert (one.value.step, one.value.field) == (two.value.step, two.value.field)
+    # a growing mode (the paper's operator, free edges): the same particles, by the input's numbers
+    ordered, shuffled, perm = _shuffled_problems(h_ratio=2.0, walls=False, laplacian="msph")
+    with pytest.raises(shsph.UnstableOperatorError) as three:
+        ordered.solve(0.01, 1e-5)
+    with pytest.raises(shsph.UnstableOperatorError) as four:
+        shuffled.solve(0.01, 1e-5)
+    assert [int(perm[p]) for p in four.value.particles] == list(three.value.particles)

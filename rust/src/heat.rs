@@ -103,6 +103,8 @@ pub struct HeatSolver {
     inv_cap: Vec<f64>,
     /// largest |j - i| in the stencil pattern (decides the multi-step kernel)
     bandwidth: usize,
+    /// internal particle k is input particle order[k] (None: the same order)
+    order: Option<Vec<usize>>,
     /// the implicit steps' `I - c A` factored (banded LU), for one c: None
     /// inside when it is not factored (too large, not diagonally dominant)
     direct: Option<(f64, Option<BandedLu>)>,
@@ -131,9 +133,122 @@ fn per_particle(field: &str, v: &[f64], n: usize, positive: bool) -> Result<Vec<
     broadcast(field, v, n, positive)
 }
 
+/// The internal order of a setup's particles (see [`HeatSolver::new`]), or
+/// None where it is the input's own (or the input is malformed: the build
+/// reports that). Axes by decreasing extent, the last axis first on a tie.
+fn banded_order(setup: &HeatSetup) -> Option<Vec<usize>> {
+    let d = setup.dim;
+    if d == 0 || setup.points.len() % d != 0 || setup.points.iter().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let n = setup.points.len() / d;
+    let extent = |a: usize| {
+        let c = setup.points.iter().skip(a).step_by(d);
+        c.clone().fold(f64::NEG_INFINITY, |m, &x| m.max(x))
+            - c.fold(f64::INFINITY, |m, &x| m.min(x))
+    };
+    let mut axes: Vec<usize> = (0..d).rev().collect();
+    axes.sort_by(|&a, &b| extent(b).total_cmp(&extent(a))); // stable: ties keep the last axis first
+    let p = &setup.points;
+    let key = |i: usize, j: usize| {
+        axes.iter()
+            .map(|&a| p[i * d + a].total_cmp(&p[j * d + a]))
+            .find(|o| o.is_ne())
+            .unwrap_or(std::cmp::Ordering::Equal)
+    };
+    if (1..n).all(|i| key(i - 1, i).is_le()) {
+        return None;
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&i, &j| key(i, j)); // stable: coincident points keep their order
+    Some(order)
+}
+
+/// `setup` with its particles in `order` (per-particle fields of length N
+/// permuted; single values kept).
+fn permuted(setup: &HeatSetup, order: &[usize]) -> HeatSetup {
+    let n = order.len();
+    let d = setup.dim;
+    let field = |v: &[f64]| -> Vec<f64> {
+        if v.len() == n {
+            order.iter().map(|&i| v[i]).collect()
+        } else {
+            v.to_vec()
+        }
+    };
+    let mut out = setup.clone();
+    out.points = order
+        .iter()
+        .flat_map(|&i| setup.points[i * d..(i + 1) * d].iter().copied())
+        .collect();
+    out.h = field(&setup.h);
+    out.rho = field(&setup.rho);
+    out.cp = field(&setup.cp);
+    out.conductivity = field(&setup.conductivity);
+    out.initial = field(&setup.initial);
+    out.conversion = field(&setup.conversion);
+    if setup.fixed.len() == n {
+        out.fixed = order.iter().map(|&i| setup.fixed[i]).collect();
+    }
+    out.area_per_volume = field(&setup.area_per_volume);
+    out.losses.h_conv = field(&setup.losses.h_conv);
+    out.losses.emissivity = field(&setup.losses.emissivity);
+    out
+}
+
 impl HeatSolver {
     /// Validate, build the Laplacian stencils, set the initial state.
+    ///
+    /// The particles are renumbered internally in bands along the cloud's
+    /// longest axis (a stable sort by that coordinate, then the others, the
+    /// last axis first on a tie: the identity for a square or tall lattice
+    /// listed row by row, x fastest), so that every stencil row
+    /// reaches only nearby rows: the neighbour search, the stencil build and
+    /// each step then read memory in order, and the multi-step explicit pass
+    /// and the banded implicit solve apply to any cloud, whatever order it is
+    /// given in. [`Self::temperature`] and [`Self::conversion`] are in this
+    /// internal order ([`Self::order`]); [`Self::in_input_order`] maps back,
+    /// and every particle index in an error or a spectrum is the input's.
     pub fn new(setup: HeatSetup) -> Result<Self> {
+        let Some(order) = banded_order(&setup) else {
+            return Self::build(setup);
+        };
+        match Self::build(permuted(&setup, &order)) {
+            Ok(mut solver) => {
+                solver.order = Some(order);
+                Ok(solver)
+            }
+            // the error with the input's indices (a field like conversion[i])
+            Err(_) => Self::build(setup),
+        }
+    }
+
+    /// The internal particle order, where it differs from the input's:
+    /// internal particle k is input particle `order[k]`.
+    pub fn order(&self) -> Option<&[usize]> {
+        self.order.as_deref()
+    }
+
+    /// A per-particle field in internal order, in the input's order.
+    pub fn in_input_order(&self, v: &[f64]) -> Vec<f64> {
+        match &self.order {
+            None => v.to_vec(),
+            Some(order) => {
+                let mut out = vec![0.0; v.len()];
+                for (k, &i) in order.iter().enumerate() {
+                    out[i] = v[k];
+                }
+                out
+            }
+        }
+    }
+
+    /// The input's index of internal particle k.
+    fn input_index(&self, k: usize) -> usize {
+        self.order.as_ref().map_or(k, |o| o[k])
+    }
+
+    fn build(setup: HeatSetup) -> Result<Self> {
         if setup.dim == 0 || setup.points.len() % setup.dim != 0 || setup.points.is_empty() {
             return Err(CoreError::input(
                 "points",
@@ -219,6 +334,7 @@ impl HeatSolver {
             measure,
             inv_cap,
             bandwidth,
+            order: None,
             direct: None,
             t_next: Vec::new(),
             halo: Vec::new(),
@@ -254,12 +370,12 @@ impl HeatSolver {
         self.t.is_empty()
     }
 
-    /// Temperatures, K.
+    /// Temperatures, K, in internal order ([`Self::order`]).
     pub fn temperature(&self) -> &[f64] {
         &self.t
     }
 
-    /// Conversions a in [0, 1].
+    /// Conversions a in [0, 1], in internal order ([`Self::order`]).
     pub fn conversion(&self) -> &[f64] {
         &self.a
     }
@@ -589,9 +705,14 @@ impl HeatSolver {
 
     /// Spectrum of the conduction operator per unit heat capacity,
     /// A = C / (rho c_p), over the free particles.
+    /// Particle indices (`mode_particles`) are the input's.
     pub fn spectrum(&self) -> Spectrum {
         let (scaled, free) = self.scaled_operator();
-        spectrum::estimate(&self.ops.neighbours, &scaled, &free)
+        let mut s = spectrum::estimate(&self.ops.neighbours, &scaled, &free);
+        for p in s.mode_particles.iter_mut() {
+            *p = self.input_index(*p);
+        }
+        s
     }
 
     /// A = C / (rho c_p) as weights over the neighbour list, and the free mask.
@@ -730,6 +851,71 @@ mod tests {
             },
         })
         .unwrap()
+    }
+
+    fn setup_of(points: Vec<f64>, dim: usize) -> HeatSetup {
+        HeatSetup {
+            points,
+            dim,
+            h: vec![0.1],
+            options: StencilOptions::default(),
+            form: ConductionForm::Positive,
+            rho: vec![1.0],
+            cp: vec![1.0],
+            conductivity: vec![1.0],
+            initial: vec![1.0],
+            conversion: vec![1.0],
+            reaction: None,
+            fixed: vec![],
+            area_per_volume: vec![],
+            losses: Losses {
+                h_conv: vec![0.0],
+                emissivity: vec![0.0],
+                ambient: 300.0,
+            },
+        }
+    }
+
+    #[test]
+    fn the_internal_order_bands_the_longest_axis() {
+        // a 2 x 3 lattice listed row by row (x fastest): already in order
+        let rows = vec![0., 0., 1., 0., 0., 1., 1., 1., 0., 2., 1., 2.];
+        assert_eq!(banded_order(&setup_of(rows, 2)), None);
+        // a 3 x 2 lattice listed row by row: renumbered column by column,
+        // along x, its long axis (a narrower band: 2 per column, not 3 per row)
+        let rows = vec![0., 0., 1., 0., 2., 0., 0., 1., 1., 1., 2., 1.];
+        assert_eq!(
+            banded_order(&setup_of(rows, 2)),
+            Some(vec![0, 3, 1, 4, 2, 5])
+        );
+        // a square one listed row by row: ties put the last axis first
+        let square = vec![0., 0., 1., 0., 0., 1., 1., 1.];
+        assert_eq!(banded_order(&setup_of(square, 2)), None);
+        // a tall 2 x 4 lattice listed column by column: rows along y, the long axis
+        let cols = vec![
+            0., 0., 0., 1., 0., 2., 0., 3., 1., 0., 1., 1., 1., 2., 1., 3.,
+        ];
+        assert_eq!(
+            banded_order(&setup_of(cols, 2)),
+            Some(vec![0, 4, 1, 5, 2, 6, 3, 7])
+        );
+        // a wide 4 x 2 lattice listed column by column: bands along x
+        let wide = vec![
+            0., 0., 0., 1., 1., 0., 1., 1., 2., 0., 2., 1., 3., 0., 3., 1.,
+        ];
+        assert_eq!(banded_order(&setup_of(wide, 2)), None);
+        // 1D: sorted by x; coincident points keep their order
+        let x = vec![0.3, 0.1, 0.2, 0.1];
+        assert_eq!(banded_order(&setup_of(x, 1)), Some(vec![1, 3, 2, 0]));
+        // per-particle fields follow their particles
+        let mut s = setup_of(vec![0.3, 0.1, 0.2], 1);
+        s.initial = vec![3.0, 1.0, 2.0];
+        s.fixed = vec![true, false, false];
+        let p = permuted(&s, &banded_order(&s).unwrap());
+        assert_eq!(p.points, vec![0.1, 0.2, 0.3]);
+        assert_eq!(p.initial, vec![1.0, 2.0, 3.0]);
+        assert_eq!(p.fixed, vec![false, false, true]);
+        assert_eq!(p.rho, vec![1.0]);
     }
 
     #[test]

@@ -655,8 +655,9 @@ impl Simulation {
                 steps: h.steps,
                 released: h.released,
                 lost: h.lost,
-                temperature: h.temperature().to_vec(),
-                conversion: h.conversion().to_vec(),
+                // the input's order: a resumed run builds its solver from these
+                temperature: h.in_input_order(h.temperature()),
+                conversion: h.in_input_order(h.conversion()),
             }),
         }
     }

@@ -468,7 +468,7 @@ impl HeatSolver {
         CoreError::Numerical {
             step: self.steps,
             time: self.time,
-            particle: i,
+            particle: self.input_index(i),
             field: "temperature".into(),
             value: self.t[i],
         }

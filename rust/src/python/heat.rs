@@ -118,7 +118,8 @@ impl HeatSolver {
         self.check(py).map(|_| ())
     }
 
-    /// A copy of the solver and its 2D points, for a coupled Simulation.
+    /// A copy of the solver and its 2D points in the solver's internal order
+    /// (that of its temperatures), for a coupled Simulation.
     pub fn snapshot(&self, py: Python<'_>) -> PyResult<(Core, Vec<[f64; 2]>)> {
         if self.dim != 2 {
             return Err(core_err(
@@ -127,7 +128,11 @@ impl HeatSolver {
             ));
         }
         let solver = self.inner.lock().map_err(|_| poisoned(py))?.clone();
-        let pts = self.points.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+        let point = |i: usize| [self.points[2 * i], self.points[2 * i + 1]];
+        let pts = match solver.order() {
+            None => (0..solver.len()).map(point).collect(),
+            Some(order) => order.iter().map(|&i| point(i)).collect(),
+        };
         Ok((solver, pts))
     }
 }
@@ -259,13 +264,13 @@ impl HeatSolver {
     /// Temperatures (K).
     fn temperature<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let s = self.inner.lock().map_err(|_| poisoned(py))?;
-        Ok(s.temperature().to_vec().into_pyarray(py))
+        Ok(s.in_input_order(s.temperature()).into_pyarray(py))
     }
 
     /// Conversions in [0, 1].
     fn conversion<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let s = self.inner.lock().map_err(|_| poisoned(py))?;
-        Ok(s.conversion().to_vec().into_pyarray(py))
+        Ok(s.in_input_order(s.conversion()).into_pyarray(py))
     }
 
     /// (time s, steps, thermal energy J, reaction heat released J, surface losses J).

@@ -381,7 +381,10 @@ impl Simulation {
         d.set_item("energy", h.energy())?;
         d.set_item("released", h.released)?;
         d.set_item("lost", h.lost)?;
-        d.set_item("temperature", h.temperature().to_vec().into_pyarray(py))?;
+        d.set_item(
+            "temperature",
+            h.in_input_order(h.temperature()).into_pyarray(py),
+        )?;
         Ok(Some(d))
     }
 
