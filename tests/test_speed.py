@@ -62,3 +62,11 @@ def test_pysph_race_without_pysph_is_empty() -> None:
     runs, summary = speed.pysph_race((10,), (1,), python="/nonexistent/python")
     assert summary.height == 0
     assert isinstance(runs, pl.DataFrame)
+
+
+def test_shuffled_cloud_is_renumbered_to_the_same_bits() -> None:
+    frame = speed.shuffled(sizes=(900,), threads=1, repeats=1, steps=2)
+    assert frame["order"].to_list() == ["lattice", "shuffled"]
+    assert frame["same_bits"].all()
+    assert (frame["step_updates_per_s"] > 0).all()
+    assert (frame["build_particles_per_s"] > 0).all()

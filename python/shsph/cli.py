@@ -77,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     spd.add_argument(
         "--pysph-resolutions", default="25,50,100", help="PySPH sin-sin resolutions (default 25,50,100)"
     )
-    spd.add_argument("--skip", default="", help="comma-separated parts to skip: bessel,pysph,paper")
+    spd.add_argument("--skip", default="", help="comma-separated parts to skip: bessel,pysph,paper,shuffled")
     bsw = which.add_parser("sweep", help="a sweep of short paper scenes on local workers against a loop")
     bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
     bsw.add_argument("--workers", type=int, default=2, help="workers (default 2)")
@@ -198,6 +198,12 @@ def _speed(args: argparse.Namespace) -> None:
             print(f"wrote {bench.write(pysph, args.out, 'pysph_summary')}")
         else:
             print("PySPH comparison skipped (see the reason above)")
+    if "shuffled" not in skip:
+        # the two largest sizes from 1e4 up (or the largest one)
+        big = [s for s in sizes if s >= 10_000][-2:] or sizes[-1:]
+        order = speed.shuffled(sizes=big, repeats=args.repeats)
+        _show(order)
+        print(f"wrote {bench.write(order, args.out, 'shuffled')}")
     if "paper" not in skip:
         paper = bench.paper_timing(repeats=args.repeats)
         _show(paper)

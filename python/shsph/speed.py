@@ -37,7 +37,7 @@ import polars as pl
 
 from shsph import _core
 
-__all__ = ["bessel_race", "plot", "pysph_race", "read_bandwidth", "scaling", "targets"]
+__all__ = ["bessel_race", "plot", "pysph_race", "read_bandwidth", "scaling", "shuffled", "targets"]
 
 H_RATIO = 1.2
 
@@ -150,6 +150,49 @@ def _scale_case(
         }
     )  # fmt: skip
     return rows
+
+
+def shuffled(
+    sizes: Sequence[int] = (100_000, 1_000_000), threads: int = 2, repeats: int = 3, steps: int = 20
+) -> pl.DataFrame:
+    """The heat solver on a lattice listed row by row and on the same lattice
+    shuffled (a cloud in no particular order): build (HeatSolver, i.e. the
+    renumbering, the stencils and the state) and forward-Euler step
+    throughput, and whether the temperatures agree bit for bit once put back
+    in one order. The build runs on every core (the global pool), the steps
+    on ``threads``. One row per (N, order)."""
+    rows = []
+    for n_target in sizes:
+        side = max(4, round(n_target**0.5))
+        flat, dx, fixed = _lattice(side)
+        pts = flat.reshape(-1, 2)
+        n = len(pts)
+        perm = np.random.default_rng(1).permutation(n)
+        h, one = np.array([H_RATIO * dx]), np.ones(1)
+        temps: dict[str, npt.NDArray[np.float64]] = {}
+        for order, idx in (("lattice", np.arange(n)), ("shuffled", perm)):
+            p = pts[idx]
+            t0 = 1.0 + np.sin(np.pi * p[:, 0]) * np.sin(np.pi * p[:, 1])
+            make = functools.partial(
+                _core.HeatSolver, np.ascontiguousarray(p.ravel()), 2, h, one, one, one, t0, np.zeros(1),
+                laplacian="msph", fixed=fixed[idx].tolist(),
+            )  # fmt: skip
+            build = _median(make, repeats)
+            solver = make()
+            dt = 0.5 * solver.stability()["stable_dt_explicit"]
+            solver.advance(2, dt, threads=threads)
+            step = _median(functools.partial(solver.advance, steps, dt, threads=threads), repeats) / steps
+            temps[order] = solver.temperature()
+            rows.append(
+                {
+                    "n": n, "order": order, "threads": threads, "build_particles_per_s": n / build,
+                    "step_updates_per_s": n / step,
+                }
+            )  # fmt: skip
+        # shuffled particle k is lattice particle perm[k]
+        same = bool(np.array_equal(temps["lattice"][perm], temps["shuffled"]))
+        rows[-1]["same_bits"] = rows[-2]["same_bits"] = same
+    return pl.DataFrame(rows)
 
 
 def _baseline_decay(n: int, t_end: float) -> dict[str, Any]:
