@@ -828,29 +828,14 @@ mod tests {
             let (i, j) = (k % side, k / side);
             i == 0 || j == 0 || i == side - 1 || j == side - 1
         };
-        HeatSolver::new(HeatSetup {
-            points: points.clone(),
-            dim: 2,
-            h: vec![1.2 * dx],
-            options: StencilOptions::default(),
-            form: ConductionForm::Positive,
-            rho: (0..n).map(|k| 1.0 + points[2 * k]).collect(),
-            cp: vec![1.0],
-            conductivity: vec![1.0],
-            initial: (0..n)
-                .map(|k| 1.0 + (3.0 * points[2 * k + 1]).sin())
-                .collect(),
-            conversion: vec![1.0],
-            reaction: None,
-            fixed: (0..n).map(rim).collect(),
-            area_per_volume: vec![],
-            losses: Losses {
-                h_conv: vec![0.0],
-                emissivity: vec![0.0],
-                ambient: 300.0,
-            },
-        })
-        .unwrap()
+        let mut setup = setup_of(points.clone(), 2);
+        setup.h = vec![1.2 * dx];
+        setup.rho = (0..n).map(|k| 1.0 + points[2 * k]).collect();
+        setup.initial = (0..n)
+            .map(|k| 1.0 + (3.0 * points[2 * k + 1]).sin())
+            .collect();
+        setup.fixed = (0..n).map(rim).collect();
+        HeatSolver::new(setup).unwrap()
     }
 
     fn setup_of(points: Vec<f64>, dim: usize) -> HeatSetup {
