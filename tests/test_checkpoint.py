@@ -234,3 +234,37 @@ def test_core_state_round_trip():
     bad = a.get_state() | {"arrested": np.zeros(3)}
     with pytest.raises(shsph.InputError, match=r"state\.arrested: expected a 1-D bool array"):
         b.set_state(bad)
+
+
+def _shuffled_thermal_cloud(scene):
+    """``scene`` with its solved thermal cloud's particles listed in a random order."""
+    import dataclasses
+
+    prob = scene.temperature.problem
+    n = len(prob.points)
+    perm = np.random.default_rng(3).permutation(n)
+
+    def shuffle(v):
+        a = np.asarray(v)
+        return a[perm] if a.ndim >= 1 and a.shape[0] == n else v
+
+    fields = {f.name: shuffle(getattr(prob, f.name)) for f in dataclasses.fields(prob) if f.name != "note"}
+    problem = dataclasses.replace(prob, **fields)
+    return dataclasses.replace(scene, temperature=dataclasses.replace(scene.temperature, problem=problem))
+
+
+def test_a_shuffled_thermal_cloud_runs_and_resumes_to_the_same_bits(tmp_path, monkeypatch):
+    # the heat solver renumbers its particles internally; the coupled run,
+    # its energy balance and a resumed run must not see the input's order
+    scene = shsph.cases.centrifugal_thermite(t_end=0.15, temperature="solved")
+    shuffled = _shuffled_thermal_cloud(scene)
+    full = shsph.run(scene)
+    same = shsph.run(shuffled)
+    assert_bitwise_equal(same.history, full.history)
+    assert same.diagnostics["energy"] == full.diagnostics["energy"]
+    ck = tmp_path / "run.npz"
+    part = interrupted(monkeypatch, shuffled, 61_234, checkpoint=ck)
+    assert part.partial
+    resumed = shsph.run(shuffled, checkpoint=ck, resume=True)
+    assert_bitwise_equal(resumed.history, full.history)
+    assert resumed.diagnostics["energy"] == full.diagnostics["energy"]

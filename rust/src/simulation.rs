@@ -779,11 +779,12 @@ impl Simulation {
                 let same = |a: &[f64], b: &[f64]| {
                     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
                 };
+                // the state's fields are in the input's order (see `state`)
                 for (name, held, saved) in [
-                    ("temperature", h.temperature(), &hs.temperature),
-                    ("conversion", h.conversion(), &hs.conversion),
+                    ("temperature", h.in_input_order(h.temperature()), &hs.temperature),
+                    ("conversion", h.in_input_order(h.conversion()), &hs.conversion),
                 ] {
-                    if !same(held, saved) {
+                    if !same(&held, saved) {
                         return Err(bad(
                             &format!("heat.{name}"),
                             "the heat solver does not hold the state's field: build it with the \
