@@ -259,14 +259,6 @@ impl HeatSolver {
         let rho = per_particle("rho", &setup.rho, n, true)?;
         let cp = per_particle("heat_capacity", &setup.cp, n, true)?;
         let k = per_particle("conductivity", &setup.conductivity, n, false)?;
-        let ops = Conduction::build(
-            setup.form,
-            &setup.points,
-            setup.dim,
-            &setup.h,
-            &k,
-            setup.options,
-        )?;
         let t = per_particle("initial", &setup.initial, n, true)?;
         let a = per_particle("conversion", &setup.conversion, n, false)?;
         if let Some((i, x)) = a.iter().enumerate().find(|(_, x)| **x > 1.0) {
@@ -324,6 +316,16 @@ impl HeatSolver {
                 format!("value is {}", l.ambient),
             ));
         }
+        // the stencils last: every cheap check first (and a renumbered
+        // setup's error is reported by rebuilding in the input's order)
+        let ops = Conduction::build(
+            setup.form,
+            &setup.points,
+            setup.dim,
+            &setup.h,
+            &k,
+            setup.options,
+        )?;
         let axi = setup.options.geometry == crate::operators::Geometry::Axisymmetric;
         let measure = (0..n)
             .map(|i| ops.volumes[i] * if axi { setup.points[2 * i] } else { 1.0 })
@@ -380,7 +382,8 @@ impl HeatSolver {
         &self.a
     }
 
-    /// The assembled conduction operator (for diagnostics).
+    /// The assembled conduction operator (for diagnostics), in internal order
+    /// ([`Self::order`]).
     pub fn operators(&self) -> &Conduction {
         &self.ops
     }

@@ -31,6 +31,9 @@ pub enum TemperatureModel {
     /// of `heat_every * dt` every `heat_every` settling steps.
     Solved {
         solver: Box<HeatSolver>,
+        /// the thermal cloud's points in the order they were given to the
+        /// solver (its setup's; the solver may number them differently
+        /// inside, see [`HeatSolver::order`])
         points: Vec<[f64; 2]>,
         heat_every: u64,
     },
@@ -590,6 +593,18 @@ impl Simulation {
         };
         let kernel = Kernel::new(self.scene.kernel, 2)?;
         let vol = &solver.operators().volumes;
+        if points.len() != solver.len() {
+            return Err(CoreError::input(
+                "temperature.points",
+                format!(
+                    "{} points for a thermal cloud of {} particles",
+                    points.len(),
+                    solver.len()
+                ),
+            ));
+        }
+        // thermal particle j in the solver's numbering (its temperatures and volumes)
+        let point = |j: usize| points[solver.order().map_or(j, |o| o[j])];
         let n = self.r.len();
         self.interp.resize(n, Vec::new());
         self.temp_dirty = true;
@@ -599,7 +614,8 @@ impl Simulation {
             let h = self.scene.h[i];
             let (ri, zi) = (self.r[i], self.scene.z[i]);
             let mut total = 0.0;
-            for (j, p) in points.iter().enumerate() {
+            for j in 0..solver.len() {
+                let p = point(j);
                 let q2 = ((p[0] - ri).powi(2) + (p[1] - zi).powi(2)) / (h * h);
                 let w = kernel.radial_q2(q2).0 * vol[j];
                 if w > 0.0 {
@@ -781,8 +797,16 @@ impl Simulation {
                 };
                 // the state's fields are in the input's order (see `state`)
                 for (name, held, saved) in [
-                    ("temperature", h.in_input_order(h.temperature()), &hs.temperature),
-                    ("conversion", h.in_input_order(h.conversion()), &hs.conversion),
+                    (
+                        "temperature",
+                        h.in_input_order(h.temperature()),
+                        &hs.temperature,
+                    ),
+                    (
+                        "conversion",
+                        h.in_input_order(h.conversion()),
+                        &hs.conversion,
+                    ),
                 ] {
                     if !same(&held, saved) {
                         return Err(bad(

@@ -98,28 +98,26 @@ impl HeatSolver {
     /// Refuse an operator with a growing mode (UnstableOperatorError), by the
     /// Gershgorin bound where it suffices (cached), else the full check.
     fn check_growth(&self, py: Python<'_>) -> PyResult<()> {
-        if self.checked.lock().map_err(|_| poisoned(py))?.is_some() {
+        if self.checked.lock().map_err(|_| poisoned(py))?.is_some()
+            || *self.growth_excluded.lock().map_err(|_| poisoned(py))?
+        {
             return Ok(());
         }
-        let mut excluded = self.growth_excluded.lock().map_err(|_| poisoned(py))?;
-        if *excluded {
-            return Ok(());
-        }
+        // the flag's lock is not held while the GIL is released
         let proven = {
             let guard = self.inner.lock().map_err(|_| poisoned(py))?;
             let solver: &Core = &guard;
             detached(py, None, move || Ok(solver.growth_excluded()))?
         };
         if proven {
-            *excluded = true;
+            *self.growth_excluded.lock().map_err(|_| poisoned(py))? = true;
             return Ok(());
         }
-        drop(excluded);
         self.check(py).map(|_| ())
     }
 
-    /// A copy of the solver and its 2D points in the solver's internal order
-    /// (that of its temperatures), for a coupled Simulation.
+    /// A copy of the solver and its 2D points (in the order given), for a
+    /// coupled Simulation.
     pub fn snapshot(&self, py: Python<'_>) -> PyResult<(Core, Vec<[f64; 2]>)> {
         if self.dim != 2 {
             return Err(core_err(
@@ -128,11 +126,7 @@ impl HeatSolver {
             ));
         }
         let solver = self.inner.lock().map_err(|_| poisoned(py))?.clone();
-        let point = |i: usize| [self.points[2 * i], self.points[2 * i + 1]];
-        let pts = match solver.order() {
-            None => (0..solver.len()).map(point).collect(),
-            Some(order) => order.iter().map(|&i| point(i)).collect(),
-        };
+        let pts = self.points.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
         Ok((solver, pts))
     }
 }
