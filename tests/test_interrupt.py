@@ -110,3 +110,32 @@ def test_bad_checkpoint_every_option(tmp_path):
     )  # fmt: skip
     assert res.returncode == 2
     assert "--checkpoint-every: 'soon'" in res.stderr
+
+
+_SECOND_THREAD = """
+import threading, time
+import numpy as np
+from shsph.heat import HeatProblem, lattice
+pts = lattice(0.0, 1.0, 0.0, 1.0, 1 / 250)
+solver = HeatProblem(pts, 1.2 / 250, 1.0, 1.0, 1.0, 300.0).solver()
+dt = 0.5 * solver.stability()["stable_dt_explicit"]
+worker = threading.Thread(target=lambda: solver.advance(1500, dt))
+worker.start()
+time.sleep(0.2)
+# the solver is busy in the other thread (GIL released): these wait for it
+temperature = solver.temperature()
+state = solver.state()
+worker.join()
+assert state[1] == 1500 and len(temperature) == len(pts)
+print("ok")
+"""
+
+
+def test_a_second_thread_waits_for_a_busy_solver_without_deadlock():
+    # the waiting thread must not hold the GIL while it waits for the solver's
+    # lock, or the stepping thread could never take the GIL back to return
+    out = subprocess.run(
+        [sys.executable, "-c", _SECOND_THREAD], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"

@@ -2,6 +2,8 @@
 //! guard that keeps any Rust panic from reaching Python as a PanicException.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Mutex, MutexGuard, TryLockError};
+use std::time::Duration;
 
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
@@ -17,6 +19,31 @@ pub enum Failure {
 impl From<CoreError> for Failure {
     fn from(e: CoreError) -> Self {
         Failure::Core(e)
+    }
+}
+
+/// Lock `m`, waiting (if another thread holds it) with the GIL released.
+///
+/// A solver's lock is held while it steps with the GIL released; a second
+/// Python thread that blocked on that lock while holding the GIL would keep
+/// the first from taking the GIL back to return: both would hang. So the
+/// wait polls every millisecond without the GIL, and sees Ctrl-C
+/// (KeyboardInterrupt) between polls. `poisoned`: the error for a lock left
+/// by a call that failed mid-step.
+pub fn lock<'a, T>(
+    py: Python<'_>,
+    m: &'a Mutex<T>,
+    poisoned: impl Fn() -> PyErr,
+) -> PyResult<MutexGuard<'a, T>> {
+    loop {
+        match m.try_lock() {
+            Ok(guard) => return Ok(guard),
+            Err(TryLockError::Poisoned(_)) => return Err(poisoned()),
+            Err(TryLockError::WouldBlock) => {
+                py.detach(|| std::thread::sleep(Duration::from_millis(1)));
+                py.check_signals()?;
+            }
+        }
     }
 }
 

@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 
-use super::errors::{core_err, detached};
+use super::errors::{core_err, detached, lock};
 use crate::conduction::ConductionForm;
 use crate::error::CoreError;
 use crate::heat::{HeatSetup, HeatSolver as Core, Integrator, Losses, Reaction};
@@ -83,11 +83,11 @@ impl HeatSolver {
     /// The stability check (cached): raises UnstableOperatorError for an
     /// operator with a growing mode; returns its spectrum estimate.
     fn check(&self, py: Python<'_>) -> PyResult<Spectrum> {
-        let mut cache = self.checked.lock().map_err(|_| poisoned(py))?;
+        let mut cache = lock(py, &self.checked, || poisoned(py))?;
         if let Some(s) = cache.as_ref() {
             return Ok(s.clone());
         }
-        let guard = self.inner.lock().map_err(|_| poisoned(py))?;
+        let guard = lock(py, &self.inner, || poisoned(py))?;
         let solver: &Core = &guard;
         let (h, d) = (self.h_mean, self.dim);
         let s = detached(py, None, move || solver.check_stability(h, d))?;
@@ -98,19 +98,19 @@ impl HeatSolver {
     /// Refuse an operator with a growing mode (UnstableOperatorError), by the
     /// Gershgorin bound where it suffices (cached), else the full check.
     fn check_growth(&self, py: Python<'_>) -> PyResult<()> {
-        if self.checked.lock().map_err(|_| poisoned(py))?.is_some()
-            || *self.growth_excluded.lock().map_err(|_| poisoned(py))?
+        if lock(py, &self.checked, || poisoned(py))?.is_some()
+            || *lock(py, &self.growth_excluded, || poisoned(py))?
         {
             return Ok(());
         }
         // the flag's lock is not held while the GIL is released
         let proven = {
-            let guard = self.inner.lock().map_err(|_| poisoned(py))?;
+            let guard = lock(py, &self.inner, || poisoned(py))?;
             let solver: &Core = &guard;
             detached(py, None, move || Ok(solver.growth_excluded()))?
         };
         if proven {
-            *self.growth_excluded.lock().map_err(|_| poisoned(py))? = true;
+            *lock(py, &self.growth_excluded, || poisoned(py))? = true;
             return Ok(());
         }
         self.check(py).map(|_| ())
@@ -125,7 +125,7 @@ impl HeatSolver {
                 CoreError::input("heat", "a scene's thermal cloud must be 2D (r, z)"),
             ));
         }
-        let solver = self.inner.lock().map_err(|_| poisoned(py))?.clone();
+        let solver = lock(py, &self.inner, || poisoned(py))?.clone();
         let pts = self.points.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
         Ok((solver, pts))
     }
@@ -228,7 +228,7 @@ impl HeatSolver {
     ) -> PyResult<u64> {
         let pool = super::operators::thread_pool(threads).map_err(|e| core_err(py, e))?;
         let (integ, sub) = self.plan_step(py, dt, integrator, subcycle)?;
-        let mut guard = self.inner.lock().map_err(|_| poisoned(py))?;
+        let mut guard = lock(py, &self.inner, || poisoned(py))?;
         let solver: &mut Core = &mut guard;
         detached(py, pool.as_deref(), move || {
             // every step has the same length: one fused run of steps * sub
@@ -257,24 +257,24 @@ impl HeatSolver {
 
     /// Temperatures (K).
     fn temperature<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let s = self.inner.lock().map_err(|_| poisoned(py))?;
+        let s = lock(py, &self.inner, || poisoned(py))?;
         Ok(s.in_input_order(s.temperature()).into_pyarray(py))
     }
 
     /// Conversions in [0, 1].
     fn conversion<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let s = self.inner.lock().map_err(|_| poisoned(py))?;
+        let s = lock(py, &self.inner, || poisoned(py))?;
         Ok(s.in_input_order(s.conversion()).into_pyarray(py))
     }
 
     /// (time s, steps, thermal energy J, reaction heat released J, surface losses J).
     fn state(&self, py: Python<'_>) -> PyResult<(f64, u64, f64, f64, f64)> {
-        let s = self.inner.lock().map_err(|_| poisoned(py))?;
+        let s = lock(py, &self.inner, || poisoned(py))?;
         Ok((s.time, s.steps, s.energy(), s.released, s.lost))
     }
 
     /// The forward-Euler step allowed by Gershgorin's bound (s).
     fn gershgorin_dt(&self, py: Python<'_>) -> PyResult<f64> {
-        Ok(self.inner.lock().map_err(|_| poisoned(py))?.gershgorin_dt())
+        Ok(lock(py, &self.inner, || poisoned(py))?.gershgorin_dt())
     }
 }

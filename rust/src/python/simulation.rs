@@ -6,7 +6,7 @@ use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::errors::{core_err, detached};
+use super::errors::{core_err, detached, lock};
 use crate::error::CoreError;
 use crate::kernel::KernelKind;
 use crate::rheology::ViscosityLaw;
@@ -20,6 +20,14 @@ use super::heat::HeatSolver;
 use crate::temperature::History;
 
 /// A centrifugal settling run, advanced in chunks.
+/// The error for a simulation whose lock a failed call left poisoned.
+fn failed_mid_step(py: Python<'_>) -> PyErr {
+    core_err(
+        py,
+        CoreError::input("simulation", "a previous call failed mid-step"),
+    )
+}
+
 #[pyclass(module = "shsph._core", name = "Simulation", frozen)]
 pub struct Simulation {
     inner: Mutex<Core>,
@@ -225,12 +233,7 @@ impl Simulation {
 
     /// Take up to `steps` steps without the GIL; True when the run is complete.
     fn advance(&self, py: Python<'_>, steps: u64) -> PyResult<bool> {
-        let mut guard = self.inner.lock().map_err(|_| {
-            core_err(
-                py,
-                CoreError::input("simulation", "a previous call failed mid-step"),
-            )
-        })?;
+        let mut guard = lock(py, &self.inner, || failed_mid_step(py))?;
         let sim: &mut Core = &mut guard;
         detached(py, self.pool.as_deref(), move || sim.advance(steps))
     }
@@ -240,11 +243,7 @@ impl Simulation {
     /// (`viscosity_material`), the history so far (`columns`, a dict), and the
     /// heat solver's (`heat`, a dict, or None for a prescribed temperature).
     fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let st = self
-            .inner
-            .lock()
-            .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?
-            .state();
+        let st = lock(py, &self.inner, || failed_mid_step(py))?.state();
         let d = PyDict::new(py);
         d.set_item("step", st.step)?;
         d.set_item("hint", st.hint)?;
@@ -336,44 +335,33 @@ impl Simulation {
             columns,
             heat,
         };
-        let mut guard = self.inner.lock().map_err(|_| {
-            core_err(
-                py,
-                CoreError::input("simulation", "a previous call failed mid-step"),
-            )
-        })?;
+        let mut guard = lock(py, &self.inner, || failed_mid_step(py))?;
         let sim: &mut Core = &mut guard;
         detached(py, self.pool.as_deref(), move || sim.set_state(st))
     }
 
     /// Steps taken so far.
     #[getter]
-    fn step(&self) -> u64 {
-        self.inner.lock().map(|s| s.step()).unwrap_or(0)
+    fn step(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(lock(py, &self.inner, || failed_mid_step(py))?.step())
     }
 
     /// Steps in the whole run.
     #[getter]
-    fn steps(&self) -> u64 {
-        self.inner.lock().map(|s| s.scene().steps).unwrap_or(0)
+    fn steps(&self, py: Python<'_>) -> PyResult<u64> {
+        Ok(lock(py, &self.inner, || failed_mid_step(py))?.scene().steps)
     }
 
     /// The recorded history so far, as 1-D arrays (copies).
     fn columns<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let sim = self
-            .inner
-            .lock()
-            .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?;
+        let sim = lock(py, &self.inner, || failed_mid_step(py))?;
         columns_dict(py, &sim.columns)
     }
 
     /// The heat solver's state when the temperature is solved: time, steps,
     /// energy, released and lost (J), or None.
     fn heat_state<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let sim = self
-            .inner
-            .lock()
-            .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?;
+        let sim = lock(py, &self.inner, || failed_mid_step(py))?;
         let Some(h) = sim.heat() else { return Ok(None) };
         let d = PyDict::new(py);
         d.set_item("time", h.time)?;
@@ -391,10 +379,7 @@ impl Simulation {
     /// Per particle: neighbours and condition number in its MSPH group
     /// (0 / NaN for static particles), and the number of stencil rebuilds.
     fn diagnostics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let sim = self
-            .inner
-            .lock()
-            .map_err(|_| core_err(py, CoreError::input("simulation", "poisoned")))?;
+        let sim = lock(py, &self.inner, || failed_mid_step(py))?;
         let n = sim.scene().r.len();
         let mut nbrs = vec![0u32; n];
         let mut cond = vec![f64::NAN; n];
