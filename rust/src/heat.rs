@@ -573,6 +573,22 @@ impl HeatSolver {
         self.check_finite()
     }
 
+    /// Particle i's own stencil weight (its diagonal) and the sum of |w| over
+    /// its other neighbours, W/(m^3 K) per K.
+    fn row_weights(&self, i: usize) -> (f64, f64) {
+        let nb = &self.ops.neighbours;
+        let (idx, w) = (nb.indices(), &self.ops.weights);
+        let (mut own, mut others) = (0.0, 0.0);
+        for k in nb.offsets()[i]..nb.offsets()[i + 1] {
+            if idx[k] as usize == i {
+                own += w[k];
+            } else {
+                others += w[k].abs();
+            }
+        }
+        (own, others)
+    }
+
     /// Factor `I - c A` (free rows; fixed rows are the identity) as a banded
     /// LU for the steps that follow, where [`banded::worth_factoring`] says
     /// the band is small enough and every free row is strictly diagonally
@@ -588,14 +604,7 @@ impl HeatSolver {
         let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
         let scale = |i: usize| c / (self.rho[i] * self.cp[i]);
         let dominant = (0..n).filter(|&i| !self.fixed[i]).all(|i| {
-            let (mut own, mut others) = (0.0, 0.0);
-            for k in off[i]..off[i + 1] {
-                if idx[k] as usize == i {
-                    own += w[k];
-                } else {
-                    others += w[k].abs();
-                }
-            }
+            let (own, others) = self.row_weights(i);
             (1.0 - scale(i) * own).abs() > scale(i) * others
         });
         let lu = (banded::worth_factoring(n, bw, bw) && dominant)
@@ -621,7 +630,7 @@ impl HeatSolver {
         use crate::sparse::{self, dot, update};
         let n = rhs.len();
         let nb = &self.ops.neighbours;
-        let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
+        let w = &self.ops.weights;
         // c / (rho c_p) per free row; fixed rows are x_i = rhs_i
         let scale: Vec<f64> = (0..n)
             .map(|i| {
@@ -633,13 +642,7 @@ impl HeatSolver {
             })
             .collect();
         let mut diag = vec![1.0; n];
-        update(&mut diag, |i, d| {
-            let own: f64 = (off[i]..off[i + 1])
-                .filter(|&k| idx[k] as usize == i)
-                .map(|k| w[k])
-                .sum();
-            d - scale[i] * own
-        });
+        update(&mut diag, |i, d| d - scale[i] * self.row_weights(i).0);
         let mut lap = vec![0.0; n];
         let fixed = &self.fixed;
         let mut apply = |v: &[f64], out: &mut [f64]| {
