@@ -283,3 +283,23 @@ def test_a_shuffled_cloud_names_the_input_particle_in_errors():
     with pytest.raises(shsph.UnstableOperatorError) as four:
         shuffled.solve(0.01, 1e-5)
     assert [int(perm[p]) for p in four.value.particles] == list(three.value.particles)
+
+
+def test_a_fixed_particle_needs_no_stencil():
+    # a Dirichlet particle's row is never read: its stencil is not solved, so an
+    # isolated one (no neighbour in reach) does not fail the build; a free one does
+    side = 12
+    pts = np.vstack([lattice(0.0, 1.0, 0.0, 1.0, 1 / side), [[5.0, 5.0]]])
+    n = len(pts)
+    init = np.full(n, 300.0)
+    edge = (pts[:, 0] < 1e-9) | (pts[:, 0] > 1 - 1e-9) | (pts[:, 1] < 1e-9) | (pts[:, 1] > 1 - 1e-9)
+    edge[-1] = True
+    held = HeatProblem(pts, 1.2 / side, 1.0, 1.0, 1.0, init, fixed=edge, laplacian="msph")
+    temp, _, _ = held.solve(1e-3, 1e-5, "forward_euler")
+    assert temp[-1] == 300.0
+    assert np.all(np.isfinite(temp))
+    edge[-1] = False
+    free = HeatProblem(pts, 1.2 / side, 1.0, 1.0, 1.0, init, fixed=edge, laplacian="msph")
+    with pytest.raises(shsph.IllConditionedError) as err:
+        free.solver()
+    assert err.value.particle == n - 1

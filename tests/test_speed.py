@@ -70,3 +70,25 @@ def test_shuffled_cloud_is_renumbered_to_the_same_bits() -> None:
     assert frame["same_bits"].all()
     assert (frame["step_updates_per_s"] > 0).all()
     assert (frame["build_particles_per_s"] > 0).all()
+
+
+def test_bessel_race_takes_the_median_of_repeats() -> None:
+    runs, summary = speed.bessel_race(resolutions=(8, 16), repeats=3)
+    ok = runs.filter(pl.col("status") == "ok")
+    # CN, FE and the baseline at both resolutions; the MSPH operator is refused
+    assert ok.height == 6
+    assert ok["repeats"].to_list() == [3] * 6
+    assert runs.filter(pl.col("laplacian") == "msph")["status"].str.starts_with("UnstableOperatorError").all()
+    assert set(summary["code"]) == {"shsph", "numpy_scipy"}
+
+
+def test_median_run_picks_the_middle_time_and_checks_the_errors() -> None:
+    walls = iter([0.3, 0.1, 0.2])
+    row = speed._median_run(lambda: pl.DataFrame({"wall_time": [next(walls)], "error_l2": [1e-4]}), 3)
+    assert row["wall_time"][0] == 0.2
+    assert row["repeats"][0] == 3
+    slow = speed._median_run(lambda: pl.DataFrame({"wall_time": [2.0], "error_l2": [1e-4]}), 3)
+    assert slow["repeats"][0] == 1  # a run of a second or more is not repeated
+    errs = iter([1e-4, 2e-4])
+    with pytest.raises(AssertionError, match="disagree"):
+        speed._median_run(lambda: pl.DataFrame({"wall_time": [0.1], "error_l2": [next(errs)]}), 2)

@@ -185,7 +185,7 @@ def _speed(args: argparse.Namespace) -> None:
     bessel = pysph = paper = None
     bessel_runs = pysph_runs = None
     if "bessel" not in skip:
-        bessel_runs, bessel = speed.bessel_race()
+        bessel_runs, bessel = speed.bessel_race(repeats=args.repeats)
         _show(bessel)
         print(f"wrote {bench.write(bessel_runs, args.out, 'bessel_race')}")
         print(f"wrote {bench.write(bessel, args.out, 'bessel_summary')}")

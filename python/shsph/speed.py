@@ -251,6 +251,10 @@ def _baseline_decay(n: int, t_end: float) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _baseline_frame(n: int, t_end: float) -> pl.DataFrame:
+    return pl.DataFrame([_baseline_decay(n, t_end)])
+
+
 def _failed(code: str, lap: str, integ: str, n: int, exc: Exception) -> pl.DataFrame:
     return pl.DataFrame(
         {
@@ -260,14 +264,34 @@ def _failed(code: str, lap: str, integ: str, n: int, exc: Exception) -> pl.DataF
     )  # fmt: skip
 
 
+def _median_run(run: Callable[[], pl.DataFrame], repeats: int) -> pl.DataFrame:
+    """The run (a one-row frame with ``wall_time``) of median wall time over
+    ``repeats`` runs; a run of a second or more is not repeated (the largest
+    resolutions: their noise is small against their time), and the errors of
+    every repeat must agree (the same computation)."""
+    runs = [run()]
+    while len(runs) < max(1, repeats) and runs[0]["wall_time"][0] < 1.0:
+        runs.append(run())
+    errs = {r["error_l2"][0] for r in runs}
+    if len(errs) != 1:
+        raise AssertionError(f"repeats of one run disagree: L2 errors {sorted(errs)}")
+    runs.sort(key=lambda r: r["wall_time"][0])
+    return runs[(len(runs) - 1) // 2].with_columns(repeats=pl.lit(len(runs)))
+
+
 def bessel_race(
-    resolutions: Sequence[int] = (10, 20, 40, 80, 160), target: float = 1e-4, t_end: float = 0.05
+    resolutions: Sequence[int] = (10, 20, 40, 80, 160),
+    target: float = 1e-4,
+    t_end: float = 0.05,
+    repeats: int = 3,
 ) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(runs, summary): the Bessel case in shsph (default Laplacian with
     Crank-Nicolson and forward Euler; MSPH with forward Euler, which fails:
     growing modes) and in the NumPy/SciPy baseline (forward Euler at its stable
-    step, see :func:`_baseline_decay`); the summary has each method's time to
-    reach ``target`` and its ratio to the baseline's."""
+    step, see :func:`_baseline_decay`); each run's wall time is the median of
+    ``repeats`` (runs of a second or more once; column ``repeats``); the
+    summary has each method's time to reach ``target`` and its ratio to the
+    baseline's."""
     from shsph import validation
     from shsph.bench import time_to_error
     from shsph.errors import ShsphError
@@ -280,13 +304,16 @@ def bessel_race(
             ("msph", "forward_euler"),
         ):
             try:
-                f = validation.bessel((n,), laplacian=lap, integrator=integ, t_end=t_end)
+                f = _median_run(
+                    functools.partial(validation.bessel, (n,), laplacian=lap, integrator=integ, t_end=t_end),
+                    repeats,
+                )
                 rows.append(f.with_columns(code=pl.lit("shsph"), status=pl.lit("ok")))
             except ShsphError as exc:  # an MSPH operator with a growing mode: no stable step
                 rows.append(_failed("shsph", lap, integ, n, exc))
         try:
             rows.append(
-                pl.DataFrame([_baseline_decay(n, t_end)]).with_columns(
+                _median_run(functools.partial(_baseline_frame, n, t_end), repeats).with_columns(
                     code=pl.lit("numpy_scipy"), status=pl.lit("ok")
                 )
             )

@@ -53,32 +53,8 @@ impl BandedLu {
                 data[i * width + (j + kl - i)] += v;
             }
         }
-        for k in 0..n {
-            let pk = k * width + kl; // (k, k)
-            let pivot = data[pk];
-            let size = data[k * width..(k + 1) * width]
-                .iter()
-                .fold(0.0f64, |m, x| m.max(x.abs()));
-            if !(pivot.is_finite() && pivot.abs() > 1e-14 * size) {
-                return None;
-            }
-            let last = (k + ku).min(n - 1);
-            for i in k + 1..=(k + kl).min(n - 1) {
-                let ik = i * width + (k + kl - i);
-                let l = data[ik] / pivot;
-                data[ik] = l;
-                if l == 0.0 {
-                    continue;
-                }
-                // row i, columns k+1..=last, minus l times row k's
-                let ri = i * width + (k + 1 + kl - i);
-                let rk = pk + 1;
-                let len = last - k;
-                let (head, tail) = data.split_at_mut(ri);
-                for (a, b) in tail[..len].iter_mut().zip(&head[rk..rk + len]) {
-                    *a -= l * b;
-                }
-            }
+        if !eliminate(&mut data, n, kl, ku) {
+            return None;
         }
         Some(Self { n, kl, ku, data })
     }
@@ -99,6 +75,58 @@ impl BandedLu {
             b[i] = (b[i] - s) / self.data[i * w + kl];
         }
     }
+}
+
+/// Gaussian elimination in the band, in place (see [`BandedLu::factor`]);
+/// false on a bad pivot. Compiled for AVX2 where the CPU has it: the row
+/// updates are element-wise `a - l * b` (no fused multiply-add, no
+/// reordering), so both paths give the same bits.
+fn eliminate(data: &mut [f64], n: usize, kl: usize, ku: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if crate::operators::wide_registers() {
+        // SAFETY: the CPU has AVX2 (checked just above)
+        return unsafe { eliminate_avx2(data, n, kl, ku) };
+    }
+    eliminate_in(data, n, kl, ku)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn eliminate_avx2(data: &mut [f64], n: usize, kl: usize, ku: usize) -> bool {
+    eliminate_in(data, n, kl, ku)
+}
+
+#[inline(always)]
+fn eliminate_in(data: &mut [f64], n: usize, kl: usize, ku: usize) -> bool {
+    let width = kl + ku + 1;
+    for k in 0..n {
+        let pk = k * width + kl; // (k, k)
+        let pivot = data[pk];
+        let size = data[k * width..(k + 1) * width]
+            .iter()
+            .fold(0.0f64, |m, x| m.max(x.abs()));
+        if !(pivot.is_finite() && pivot.abs() > 1e-14 * size) {
+            return false;
+        }
+        let last = (k + ku).min(n - 1);
+        for i in k + 1..=(k + kl).min(n - 1) {
+            let ik = i * width + (k + kl - i);
+            let l = data[ik] / pivot;
+            data[ik] = l;
+            if l == 0.0 {
+                continue;
+            }
+            // row i, columns k+1..=last, minus l times row k's
+            let ri = i * width + (k + 1 + kl - i);
+            let rk = pk + 1;
+            let len = last - k;
+            let (head, tail) = data.split_at_mut(ri);
+            for (a, b) in tail[..len].iter_mut().zip(&head[rk..rk + len]) {
+                *a -= l * b;
+            }
+        }
+    }
+    true
 }
 
 #[cfg(test)]
@@ -144,6 +172,34 @@ mod tests {
                 .map(|(p, q)| (p - q).abs())
                 .fold(0.0, f64::max);
             assert!(err < 1e-13, "n {n} kl {kl} ku {ku}: {err:e}");
+        }
+    }
+
+    /// The AVX2 elimination has the bits of the portable one.
+    #[test]
+    fn both_eliminations_give_the_same_bits() {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            for (n, kl, ku) in [(7, 2, 3), (200, 13, 13), (300, 31, 29)] {
+                let a = matrix(n, kl, ku, 3 + n as u64);
+                let width = kl + ku + 1;
+                let mut data = vec![0.0; n * width];
+                for (i, row) in a.iter().enumerate() {
+                    for &(j, v) in row {
+                        data[i * width + (j + kl - i)] += v;
+                    }
+                }
+                let mut wide = data.clone();
+                assert!(eliminate_in(&mut data, n, kl, ku));
+                // SAFETY: the CPU has AVX2 (checked above)
+                assert!(unsafe { eliminate_avx2(&mut wide, n, kl, ku) });
+                assert!(data
+                    .iter()
+                    .zip(&wide)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
+        } else {
+            eprintln!("no AVX2 on this CPU: the AVX2 elimination is not run");
         }
     }
 

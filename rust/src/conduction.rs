@@ -72,6 +72,10 @@ pub struct Conduction {
 
 impl Conduction {
     /// Assemble. `conductivity` has one value per particle (W/(m K)).
+    /// `skip` (N flags, or `None`): rows no one reads (Dirichlet particles),
+    /// left zero by the MSPH and default forms, whose per-row solves are
+    /// the build's cost ([`Stencils::build_rows`]); Brookshaw rows are cheap
+    /// and always built (a free row reads its neighbours' scale factors).
     pub fn build(
         form: ConductionForm,
         points: &[f64],
@@ -79,6 +83,7 @@ impl Conduction {
         h: &[f64],
         conductivity: &[f64],
         options: StencilOptions,
+        skip: Option<&[bool]>,
     ) -> Result<Self> {
         match form {
             ConductionForm::Msph | ConductionForm::Positive => {
@@ -94,7 +99,7 @@ impl Conduction {
                     },
                     ..options
                 };
-                let st = Stencils::build(points, dim, h, None, opts)?;
+                let st = Stencils::build_rows(points, dim, h, None, opts, skip)?;
                 let mut weights = st.laplacian;
                 let (off, idx) = (st.neighbours.offsets(), st.neighbours.indices());
                 for i in 0..st.neighbours.len() {

@@ -325,6 +325,9 @@ impl HeatSolver {
             &setup.h,
             &k,
             setup.options,
+            // a fixed row is never read: not solving it is most of a
+            // small cloud's build (one-sided stencils, the slow path)
+            Some(&fixed),
         )?;
         let axi = setup.options.geometry == crate::operators::Geometry::Axisymmetric;
         let measure = (0..n)

@@ -176,14 +176,40 @@ impl Stencils {
         volumes: Option<&[f64]>,
         options: StencilOptions,
     ) -> Result<Self> {
+        Self::build_rows(points, dim, h, volumes, options, None)
+    }
+
+    /// [`Self::build`], leaving out the rows flagged in `skip` (N flags; e.g.
+    /// a heat solver's Dirichlet particles, whose rows no step reads): their
+    /// neighbours and volumes are found as usual (other rows use them), but
+    /// their systems are not solved, so they cannot fail, and their weights
+    /// are zero; their condition number and residual are NaN and their order
+    /// the requested one. Every other row has the bits of the full build.
+    pub fn build_rows(
+        points: &[f64],
+        dim: usize,
+        h: &[f64],
+        volumes: Option<&[f64]>,
+        options: StencilOptions,
+        skip: Option<&[bool]>,
+    ) -> Result<Self> {
         derivative_names(dim, options.order)?;
+        if let Some(s) = skip {
+            let n = points.len() / dim.max(1);
+            if s.len() != n {
+                return Err(CoreError::input(
+                    "skip",
+                    format!("expected {n} flags, got {}", s.len()),
+                ));
+            }
+        }
         match (dim, options.order) {
-            (1, 1) => Self::build_dim::<1, 2>(points, h, volumes, options),
-            (1, _) => Self::build_dim::<1, 3>(points, h, volumes, options),
-            (2, 1) => Self::build_dim::<2, 3>(points, h, volumes, options),
-            (2, _) => Self::build_dim::<2, 6>(points, h, volumes, options),
-            (3, 1) => Self::build_dim::<3, 4>(points, h, volumes, options),
-            (_, _) => Self::build_dim::<3, 10>(points, h, volumes, options),
+            (1, 1) => Self::build_dim::<1, 2>(points, h, volumes, options, skip),
+            (1, _) => Self::build_dim::<1, 3>(points, h, volumes, options, skip),
+            (2, 1) => Self::build_dim::<2, 3>(points, h, volumes, options, skip),
+            (2, _) => Self::build_dim::<2, 6>(points, h, volumes, options, skip),
+            (3, 1) => Self::build_dim::<3, 4>(points, h, volumes, options, skip),
+            (_, _) => Self::build_dim::<3, 10>(points, h, volumes, options, skip),
         }
     }
 
@@ -192,6 +218,7 @@ impl Stencils {
         h: &[f64],
         volumes: Option<&[f64]>,
         options: StencilOptions,
+        skip: Option<&[bool]>,
     ) -> Result<Self>
     where
         Const<M>: DimMin<Const<M>, Output = Const<M>>,
@@ -233,7 +260,7 @@ impl Stencils {
                 .and_then(|v| check_field("volumes", &v, cloud.len()).map(|_| v))?,
             None => cloud.estimate_volumes(&kernel, &nbrs),
         };
-        Self::assemble::<D, M>(&cloud, &kernel, nbrs, volumes, options)
+        Self::assemble::<D, M>(&cloud, &kernel, nbrs, volumes, options, skip)
     }
 
     /// Solve every particle's system (order M) and compile the stencils.
@@ -243,6 +270,7 @@ impl Stencils {
         nbrs: NeighbourList,
         volumes: Vec<f64>,
         options: StencilOptions,
+        skip: Option<&[bool]>,
     ) -> Result<Self>
     where
         Const<M>: DimMin<Const<M>, Output = Const<M>>,
@@ -281,6 +309,7 @@ impl Stencils {
                     nbrs: &nbrs,
                     volumes: &volumes,
                     options: &options,
+                    skip,
                 };
                 #[cfg(target_arch = "x86_64")]
                 if wide_registers() {
@@ -428,6 +457,8 @@ struct Chunk<'a, const D: usize> {
     nbrs: &'a NeighbourList,
     volumes: &'a [f64],
     options: &'a StencilOptions,
+    /// rows left out (see [`Stencils::build_rows`])
+    skip: Option<&'a [bool]>,
 }
 
 impl<const D: usize> Chunk<'_, D> {
@@ -478,6 +509,7 @@ impl<const D: usize> Chunk<'_, D> {
         let mut scratch: [moments::Scratch<M>; LANES] = Default::default();
         let mut wbuf: Vec<f64> = Vec::new();
         let neighbourhood = |i: usize| Neighbourhood::of(cloud, nbrs, volumes, i);
+        let skipped = |i: usize| self.skip.is_some_and(|s| s[i]);
         // groups of LANES particles, their moment systems solved together
         // (each lane has the bits of the one-particle solve)
         for group in (first..end).step_by(LANES) {
@@ -485,7 +517,7 @@ impl<const D: usize> Chunk<'_, D> {
             let nbs: [Neighbourhood<'_, D>; LANES] =
                 std::array::from_fn(|l| neighbourhood(group + l.min(size - 1)));
             // (no closure here: it would not be compiled for the caller's AVX2)
-            let solved = if solves {
+            let solved = if solves && (group..group + size).any(|i| !skipped(i)) {
                 Some(lanes::solve::<L, D, M>(
                     kernel,
                     &nbs[..size],
@@ -498,6 +530,12 @@ impl<const D: usize> Chunk<'_, D> {
             for (l, nb) in nbs.iter().enumerate().take(size) {
                 let i = group + l;
                 let k = i - first;
+                if skipped(i) {
+                    // weights stay zero (the outputs start zeroed)
+                    cond_out[k] = f64::NAN;
+                    order_out[k] = options.order as u8;
+                    continue;
+                }
                 let count = nb.neighbours.len();
                 let row = nbrs.offsets()[i] - nbrs.offsets()[first];
                 let w_i = if options.derivatives {

@@ -188,3 +188,84 @@ fn stencils_identical_for_one_and_two_threads() {
     let f: Vec<f64> = (0..3600).map(|i| (i as f64 * 0.37).sin()).collect();
     assert_eq!(a.laplacian(&f).unwrap(), b.laplacian(&f).unwrap());
 }
+
+/// Rows left out of a build (a heat solver's Dirichlet particles) are zero,
+/// with NaN diagnostics, and every other row has the full build's bits.
+#[test]
+fn skipped_rows_are_zero_and_the_rest_keep_their_bits() {
+    let pts = lattice(13, 0.1);
+    let n = pts.len() / 2;
+    let skip: Vec<bool> = (0..n).map(|i| i % 3 == 1 || i < 5).collect();
+    let forms = [
+        shsph::operators::LaplacianForm::Positive,
+        shsph::operators::LaplacianForm::Msph,
+    ];
+    for form in forms {
+        let opts = StencilOptions {
+            laplacian_form: form,
+            ..Default::default()
+        };
+        let full = Stencils::build(&pts, 2, &[0.12], None, opts).unwrap();
+        let part = Stencils::build_rows(&pts, 2, &[0.12], None, opts, Some(&skip)).unwrap();
+        assert_eq!(part.neighbours.indices(), full.neighbours.indices());
+        assert_eq!(part.volumes, full.volumes);
+        let off = full.neighbours.offsets();
+        for i in 0..n {
+            let (s, e) = (off[i], off[i + 1]);
+            let bits = |w: &[f64]| w.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            if skip[i] {
+                assert!(
+                    part.laplacian[s..e].iter().all(|&w| w == 0.0),
+                    "{form:?} row {i}"
+                );
+                assert!(part.weights[s * 6..e * 6].iter().all(|&w| w == 0.0));
+                assert!(part.diagnostics.condition_number[i].is_nan());
+                assert!(part.diagnostics.laplacian_residual[i].is_nan());
+            } else {
+                assert_eq!(
+                    bits(&part.laplacian[s..e]),
+                    bits(&full.laplacian[s..e]),
+                    "{form:?} row {i}"
+                );
+                assert_eq!(
+                    bits(&part.weights[s * 6..e * 6]),
+                    bits(&full.weights[s * 6..e * 6])
+                );
+                assert_eq!(
+                    part.diagnostics.condition_number[i].to_bits(),
+                    full.diagnostics.condition_number[i].to_bits()
+                );
+            }
+        }
+    }
+    let err = Stencils::build_rows(
+        &pts,
+        2,
+        &[0.12],
+        None,
+        StencilOptions::default(),
+        Some(&skip[1..]),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("skip"), "{err}");
+}
+
+/// A row that cannot be solved fails the build unless it is left out.
+#[test]
+fn a_skipped_row_cannot_fail_the_build() {
+    let mut pts = lattice(6, 0.1);
+    pts.extend_from_slice(&[5.0, 5.0]); // far from everyone: itself only
+    let n = pts.len() / 2;
+    let err = Stencils::build(&pts, 2, &[0.12], None, StencilOptions::default()).unwrap_err();
+    assert!(
+        matches!(err, CoreError::IllConditioned { particle, .. } if particle == n - 1),
+        "{err:?}"
+    );
+    let skip: Vec<bool> = (0..n).map(|i| i == n - 1).collect();
+    let opts = StencilOptions {
+        laplacian_form: shsph::operators::LaplacianForm::Msph,
+        ..Default::default()
+    };
+    let part = Stencils::build_rows(&pts, 2, &[0.12], None, opts, Some(&skip)).unwrap();
+    assert_eq!(part.laplacian[part.neighbours.offsets()[n - 1]], 0.0);
+}
