@@ -98,18 +98,7 @@ pub const BLOCK: usize = 1 << 14;
 /// additions in flight instead of one chain, whose every addition waits on
 /// the one before (1.5x faster on 1681 entries here).
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let block = |x: &[f64], y: &[f64]| {
-        let mut acc = [0.0f64; 8];
-        let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
-        let (xr, yr) = (xc.remainder(), yc.remainder());
-        for (x8, y8) in xc.zip(yc) {
-            for k in 0..8 {
-                acc[k] += x8[k] * y8[k];
-            }
-        }
-        let tail: f64 = xr.iter().zip(yr).map(|(p, q)| p * q).sum();
-        (((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))) + tail
-    };
+    let block = dot_serial;
     if a.len() <= BLOCK {
         return block(a, b);
     }
@@ -119,6 +108,25 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
         .collect::<Vec<f64>>()
         .iter()
         .sum()
+}
+
+/// `sum_i a_i b_i` in one thread: eight running sums (entry i into sum
+/// i mod 8; the slices' common length) combined pairwise, then the tail.
+/// Inlined, so that it is compiled for its caller's target features.
+#[inline(always)]
+pub fn dot_serial(x: &[f64], y: &[f64]) -> f64 {
+    let len = x.len().min(y.len());
+    let (x, y) = (&x[..len], &y[..len]);
+    let mut acc = [0.0f64; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (x8, y8) in xc.zip(yc) {
+        for k in 0..8 {
+            acc[k] += x8[k] * y8[k];
+        }
+    }
+    let tail: f64 = xr.iter().zip(yr).map(|(p, q)| p * q).sum();
+    (((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))) + tail
 }
 
 /// `out_i = f(i, out_i)` for every i, in parallel blocks of [`BLOCK`] (in

@@ -2,7 +2,8 @@
 //! marching): rightmost real part, spectral radius, and the largest stable
 //! forward-Euler step.
 //!
-//! Arnoldi (m = min(N, 120) steps, 60 above 2e5 free particles; full reorthogonalisation, a fixed seed) on
+//! Arnoldi (m = min(N, 120) steps, 60 above 2e5 free particles; classical
+//! Gram-Schmidt twice, see [`orthogonalise`]; a fixed seed) on
 //! the operator restricted to the free particles (Dirichlet ones removed)
 //! gives Ritz values that converge first to the outermost eigenvalues: the
 //! growing grid-scale modes of an unstable stencil and the most negative
@@ -40,10 +41,23 @@ struct Restricted<'a> {
     /// the operator is applied times this (1 / its Gershgorin radius), so
     /// that the Krylov vectors stay O(1) whatever the operator's units
     scale: f64,
+    /// every weight of every free row is finite (then a column of a fixed
+    /// particle, whose entry of every Krylov vector is zero, adds nothing
+    /// and need not be tested)
+    finite: bool,
 }
 
 impl Restricted<'_> {
+    /// `y = scale A x` on the free rows, 0 on the others, for an `x` that is
+    /// zero on the fixed particles (every Krylov vector is).
     fn apply(&self, x: &[f64], y: &mut [f64]) {
+        debug_assert!((0..x.len()).all(|i| self.free[i] || x[i] == 0.0));
+        if self.finite {
+            sparse::apply(self.nbrs, self.w, x, y);
+            let (free, scale) = (self.free, self.scale);
+            sparse::update(y, |i, v| if free[i] { v * scale } else { 0.0 });
+            return;
+        }
         let off = self.nbrs.offsets();
         let idx = self.nbrs.indices();
         y.par_chunks_mut(BLOCK).enumerate().for_each(|(c, out)| {
@@ -70,11 +84,98 @@ impl Restricted<'_> {
 /// [`sparse::dot`], so its sums are the same for any thread count).
 const BLOCK: usize = sparse::BLOCK;
 
-/// `a -= c b`, in parallel.
-fn axpy_sub(a: &mut [f64], c: f64, b: &[f64]) {
-    a.par_chunks_mut(BLOCK)
-        .zip(b.par_chunks(BLOCK))
-        .for_each(|(x, y)| x.iter_mut().zip(y).for_each(|(p, q)| *p -= c * q));
+/// Entries per block of [`orthogonalise`]: fixed (its sums are added in
+/// block order, so the same for any thread count), and small enough that a
+/// block of the whole basis (120 vectors, 960 KiB) stays in cache from one
+/// use to the next within a sweep.
+const ORTH: usize = 1024;
+
+/// Classical Gram-Schmidt, twice ("twice is enough": orthogonal to round-off
+/// like the modified process run twice), of `w` against the orthonormal
+/// `basis`: returns the coefficients (both passes summed) and the norm of
+/// what is left in `w`. Three sweeps over the basis instead of modified
+/// Gram-Schmidt's four (a dot product and an update per vector, per pass),
+/// and each a block of `w` against every vector while it is in cache: the
+/// first pass's dot products; its update fused with the second pass's dot
+/// products; the second update fused with the norm. Over blocks of [`ORTH`]
+/// entries in parallel, block sums added in block order.
+fn orthogonalise(basis: &[Vec<f64>], w: &mut [f64]) -> (Vec<f64>, f64) {
+    let m = basis.len();
+    let parallel = w.len() > 4 * ORTH;
+    let total = |parts: Vec<Vec<f64>>| -> Vec<f64> {
+        let mut sum = vec![0.0; parts.first().map_or(0, Vec::len)];
+        for p in &parts {
+            for (s, x) in sum.iter_mut().zip(p) {
+                *s += x;
+            }
+        }
+        sum
+    };
+    // (no update in the first sweep: an empty list of coefficients)
+    let first = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &[], true);
+    let h1 = total(if parallel {
+        w.par_chunks_mut(ORTH).enumerate().map(first).collect()
+    } else {
+        w.chunks_mut(ORTH).enumerate().map(first).collect()
+    });
+    let second = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &h1, true);
+    let h2 = total(if parallel {
+        w.par_chunks_mut(ORTH).enumerate().map(second).collect()
+    } else {
+        w.chunks_mut(ORTH).enumerate().map(second).collect()
+    });
+    let last = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &h2, false);
+    let norm2 = total(if parallel {
+        w.par_chunks_mut(ORTH).enumerate().map(last).collect()
+    } else {
+        w.chunks_mut(ORTH).enumerate().map(last).collect()
+    });
+    let coeffs = (0..m).map(|j| h1[j] + h2[j]).collect();
+    (coeffs, norm2.first().copied().unwrap_or(0.0).sqrt())
+}
+
+/// Block c of a sweep: `wb -= sum_j h_j v_j` (in basis order,
+/// element-wise), then the dot products of `wb` with every vector (`dots`)
+/// or its squared norm (one value). On the AVX2 path where the CPU has it:
+/// the same operations in the same order, so the same bits.
+fn sweep(basis: &[Vec<f64>], c: usize, wb: &mut [f64], h: &[f64], dots: bool) -> Vec<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if crate::operators::wide_registers() {
+        // SAFETY: the CPU has AVX2 (checked just above)
+        return unsafe { sweep_avx2(basis, c, wb, h, dots) };
+    }
+    sweep_in(basis, c, wb, h, dots)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sweep_avx2(
+    basis: &[Vec<f64>],
+    c: usize,
+    wb: &mut [f64],
+    h: &[f64],
+    dots: bool,
+) -> Vec<f64> {
+    sweep_in(basis, c, wb, h, dots)
+}
+
+#[inline(always)]
+fn sweep_in(basis: &[Vec<f64>], c: usize, wb: &mut [f64], h: &[f64], dots: bool) -> Vec<f64> {
+    let lo = c * ORTH;
+    let hi = lo + wb.len();
+    for (v, hj) in basis.iter().zip(h) {
+        for (x, y) in wb.iter_mut().zip(&v[lo..hi]) {
+            *x -= hj * y;
+        }
+    }
+    if dots {
+        basis
+            .iter()
+            .map(|v| sparse::dot_serial(&v[lo..hi], wb))
+            .collect()
+    } else {
+        vec![sparse::dot_serial(wb, wb)]
+    }
 }
 
 /// Gershgorin bounds of `w` (over `nbrs`) restricted to `free` particles:
@@ -104,11 +205,16 @@ pub fn gershgorin(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> (f64, f64) 
 /// Estimate the spectrum of `w` (over `nbrs`) restricted to `free` particles.
 pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
     let n = nbrs.len();
+    let off = nbrs.offsets();
+    let finite = (0..n)
+        .filter(|&i| free[i])
+        .all(|i| w[off[i]..off[i + 1]].iter().all(|x| x.is_finite()));
     let mut op = Restricted {
         nbrs,
         w,
         free,
         scale: 1.0,
+        finite,
     };
     let n_free = free.iter().filter(|&&f| f).count();
     let (real_bound, radius_bound) = gershgorin(nbrs, w, free);
@@ -161,14 +267,10 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
     for k in 0..m {
         let mut wv = vec![0.0; n];
         op.apply(&basis[k], &mut wv);
-        for _pass in 0..2 {
-            for (j, vj) in basis.iter().enumerate() {
-                let c = dot(&wv, vj);
-                hess[(j, k)] += c;
-                axpy_sub(&mut wv, c, vj);
-            }
+        let (coeffs, beta) = orthogonalise(&basis, &mut wv);
+        for (j, c) in coeffs.iter().enumerate() {
+            hess[(j, k)] = *c;
         }
-        let beta = dot(&wv, &wv).sqrt();
         hess[(k + 1, k)] = beta;
         if beta <= 1e-12 * (radius_bound / sigma).max(1e-300) || !beta.is_finite() {
             k_used = k + 1;
@@ -236,5 +338,104 @@ pub fn estimate(nbrs: &NeighbourList, w: &[f64], free: &[bool]) -> Spectrum {
         stable_dt,
         real_bound,
         mode_particles,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vector(n: usize, seed: u64) -> Vec<f64> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            })
+            .collect()
+    }
+
+    /// An orthonormal basis of `m` vectors (modified Gram-Schmidt, twice).
+    fn basis(n: usize, m: usize) -> Vec<Vec<f64>> {
+        let mut out: Vec<Vec<f64>> = Vec::new();
+        for k in 0..m {
+            let mut v = vector(n, 11 + k as u64);
+            for _ in 0..2 {
+                for b in &out {
+                    let c: f64 = v.iter().zip(b).map(|(x, y)| x * y).sum();
+                    v.iter_mut().zip(b).for_each(|(x, y)| *x -= c * y);
+                }
+            }
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            v.iter_mut().for_each(|x| *x /= norm);
+            out.push(v);
+        }
+        out
+    }
+
+    /// Classical Gram-Schmidt twice leaves `w` orthogonal to the basis to
+    /// round-off, with `w = V c + rest` and `|rest|` its reported norm; the
+    /// same bits on 1, 2 and 3 threads (a vector of several blocks).
+    #[test]
+    fn orthogonalise_is_exact_to_round_off_and_the_same_for_any_thread_count() {
+        for (n, m) in [(10, 3), (1681, 40), (9 * ORTH + 17, 25)] {
+            let v = basis(n, m);
+            let w0 = vector(n, 5);
+            let runs: Vec<(Vec<f64>, Vec<f64>, f64)> = [1, 2, 3]
+                .iter()
+                .map(|&t| {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(t)
+                        .build()
+                        .unwrap();
+                    let mut w = w0.clone();
+                    let (c, beta) = pool.install(|| orthogonalise(&v, &mut w));
+                    (w, c, beta)
+                })
+                .collect();
+            let bits = |x: &[f64]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
+            for r in &runs[1..] {
+                assert_eq!(bits(&r.0), bits(&runs[0].0), "n = {n}");
+                assert_eq!(bits(&r.1), bits(&runs[0].1));
+                assert_eq!(r.2.to_bits(), runs[0].2.to_bits());
+            }
+            let (w, c, beta) = &runs[0];
+            for b in &v {
+                let d: f64 = w.iter().zip(b).map(|(x, y)| x * y).sum();
+                assert!(
+                    d.abs() <= 1e-14 * beta.max(1.0),
+                    "n = {n}: residual . basis = {d:e}"
+                );
+            }
+            let norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!((norm - beta).abs() <= 1e-13 * norm);
+            for i in 0..n {
+                let back: f64 = w[i] + v.iter().zip(c).map(|(b, cj)| cj * b[i]).sum::<f64>();
+                assert!((back - w0[i]).abs() <= 1e-13, "n = {n}, entry {i}");
+            }
+        }
+    }
+
+    /// The AVX2 sweep has the bits of the portable one.
+    #[test]
+    fn both_sweeps_give_the_same_bits() {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            let v = basis(3 * ORTH, 30);
+            let h: Vec<f64> = vector(30, 3);
+            for (c, dots) in [(0, true), (2, false), (1, true)] {
+                let mut a = vector(ORTH, 9 + c as u64);
+                let mut b = a.clone();
+                let ra = sweep_in(&v, c, &mut a, &h, dots);
+                // SAFETY: the CPU has AVX2 (checked above)
+                let rb = unsafe { sweep_avx2(&v, c, &mut b, &h, dots) };
+                assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+                assert!(ra.iter().zip(&rb).all(|(x, y)| x.to_bits() == y.to_bits()));
+            }
+        } else {
+            eprintln!("no AVX2 on this CPU: the AVX2 sweep is not run");
+        }
     }
 }
