@@ -175,9 +175,49 @@ mod tests {
         }
     }
 
-    /// The AVX2 elimination has the bits of the portable one.
+    /// Plain elimination, entry by entry: the bits the sliced loops must keep.
+    fn eliminate_plain(data: &mut [f64], n: usize, kl: usize, ku: usize) {
+        let width = kl + ku + 1;
+        for k in 0..n {
+            let pk = k * width + kl;
+            let last = (k + ku).min(n - 1);
+            for i in k + 1..=(k + kl).min(n - 1) {
+                let ik = i * width + (k + kl - i);
+                let l = data[ik] / data[pk];
+                data[ik] = l;
+                for c in k + 1..=last {
+                    let (a, b) = (i * width + (c + kl - i), k * width + (c + kl - k));
+                    data[a] -= l * data[b];
+                }
+            }
+        }
+    }
+
+    /// The elimination has the bits of the plain one (band shapes with zero
+    /// multipliers, which it skips), and the AVX2 one those of the portable one.
     #[test]
     fn both_eliminations_give_the_same_bits() {
+        for (n, kl, ku, seed) in [(40, 5, 3, 1), (90, 8, 11, 2), (64, 4, 0, 3), (30, 7, 7, 4)] {
+            let a = matrix(n, kl, ku, seed);
+            let width = kl + ku + 1;
+            let mut data = vec![0.0; n * width];
+            for (i, row) in a.iter().enumerate() {
+                for &(j, v) in row {
+                    // every third entry below the diagonal zero: skipped rows
+                    let keep = !(j < i && (i + j) % 3 == 0);
+                    data[i * width + (j + kl - i)] += if keep { v } else { 0.0 };
+                }
+            }
+            let mut plain = data.clone();
+            eliminate_plain(&mut plain, n, kl, ku);
+            assert!(eliminate_in(&mut data, n, kl, ku));
+            assert!(
+                data.iter()
+                    .zip(&plain)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{n} {kl} {ku}"
+            );
+        }
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             for (n, kl, ku) in [(7, 2, 3), (200, 13, 13), (300, 31, 29)] {
