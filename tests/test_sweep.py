@@ -543,3 +543,23 @@ def test_plot_sweep(reference: tuple[pl.DataFrame, Path], tmp_path: Path) -> Non
         assert len(shsph.plot.sweep(some).axes[0].get_lines()) == 8
     finally:
         plt.close("all")
+
+
+def test_inline_sweep_one_after_another_equals_the_pool(
+    reference: tuple[pl.DataFrame, Path], tmp_path: Path
+) -> None:
+    # the benchmark's "same work, one run after another": the same frame and dataset
+    frame, out = reference
+    serial = shsph.sweep(BASE, GRID, executor=SWEEP._Inline(), out=tmp_path)
+    assert_frame_equal(serial, frame)
+    assert_frame_equal(histories(tmp_path), histories(out))
+
+
+def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
+    frame = SWEEP.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread")
+    assert frame.height == 1
+    row = frame.row(0, named=True)
+    for col in ("sequential_s", "parallel_s", "serial_sweep_s", "solve_mean_s", "worker_solve_mean_s"):
+        assert row[col] > 0, col
+    assert row["speedup"] == pytest.approx(row["sequential_s"] / row["parallel_s"])
+    assert row["speedup_same_work"] == pytest.approx(row["serial_sweep_s"] / row["parallel_s"])

@@ -861,6 +861,19 @@ def _children_cpu() -> float:
     return use.ru_utime + use.ru_stime
 
 
+class _Inline(cf.Executor):
+    """Runs each task at once, in the caller's thread: a sweep one run after
+    another, doing the same work (files included) as on a pool."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> cf.Future[Any]:
+        fut: cf.Future[Any] = cf.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # handed to the future, as a pool does
+            fut.set_exception(exc)
+        return fut
+
+
 def overhead_benchmark(
     runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6, executor: str = "process"
 ) -> pl.DataFrame:
@@ -882,7 +895,10 @@ def overhead_benchmark(
     every 10 ms; the grid sweeps g_level.
     Columns: sequential_s, parallel_s (until ``sweep`` returns: pool start,
     writing histories and statuses, the summary included; the workers' exit
-    after it is not), speedup, solve_mean_s, overhead_ms (per run,
+    after it is not), speedup, serial_sweep_s (the same sweep, files and
+    all, one run after another in this process: the same work as the
+    parallel sweep, where ``sequential_s`` runs the solves alone),
+    speedup_same_work (``serial_sweep_s / parallel_s``), solve_mean_s, overhead_ms (per run,
     ``(parallel_s * workers - sum of the sequential solves) / runs``: all
     the time the workers spent beyond solving, pool start included),
     worker_overhead_ms (in the worker: task time minus solve, mean),
@@ -910,6 +926,11 @@ def overhead_benchmark(
             solves.append(time.perf_counter() - t1)
         sequential = time.perf_counter() - t0
         sequential_cpu = time.process_time() - c0
+        with tempfile.TemporaryDirectory(prefix="shsph-sweep-serial-") as tmp:
+            t0 = time.perf_counter()
+            serial = sweep(base, grid, executor=_Inline(), out=tmp, progress=False)
+            serial_sweep = time.perf_counter() - t0
+        assert serial["status"].eq("ok").all()
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
             if executor == "warm":
                 kept = default_pool(workers, runs)
@@ -943,6 +964,8 @@ def overhead_benchmark(
                 "sequential_s": sequential,
                 "parallel_s": parallel,
                 "speedup": sequential / parallel,
+                "serial_sweep_s": serial_sweep,
+                "speedup_same_work": serial_sweep / parallel,
                 "solve_mean_s": sum(solves) / runs,
                 "overhead_ms": 1e3 * (parallel * workers - sum(solves)) / runs,
                 "worker_overhead_ms": 1e3 * sum(inside) / len(inside),
