@@ -386,7 +386,9 @@ impl HeatSolver {
     }
 
     /// The assembled conduction operator (for diagnostics), in internal order
-    /// ([`Self::order`]).
+    /// ([`Self::order`]). The rows of fixed particles are zero with the
+    /// default and MSPH forms (never solved: no step reads them) and built
+    /// as usual with the Brookshaw form.
     pub fn operators(&self) -> &Conduction {
         &self.ops
     }

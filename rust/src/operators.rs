@@ -194,15 +194,6 @@ impl Stencils {
         skip: Option<&[bool]>,
     ) -> Result<Self> {
         derivative_names(dim, options.order)?;
-        if let Some(s) = skip {
-            let n = points.len() / dim.max(1);
-            if s.len() != n {
-                return Err(CoreError::input(
-                    "skip",
-                    format!("expected {n} flags, got {}", s.len()),
-                ));
-            }
-        }
         match (dim, options.order) {
             (1, 1) => Self::build_dim::<1, 2>(points, h, volumes, options, skip),
             (1, _) => Self::build_dim::<1, 3>(points, h, volumes, options, skip),
@@ -236,6 +227,12 @@ impl Stencils {
             ));
         }
         let cloud = Cloud::<D>::from_flat(points, h)?;
+        if let Some(s) = skip.filter(|s| s.len() != cloud.len()) {
+            return Err(CoreError::input(
+                "skip",
+                format!("expected {} flags, got {}", cloud.len(), s.len()),
+            ));
+        }
         if options.geometry == Geometry::Axisymmetric {
             if D != 2 {
                 return Err(CoreError::input(
