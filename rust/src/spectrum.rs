@@ -418,6 +418,61 @@ mod tests {
         }
     }
 
+    /// A non-finite weight from a free row to a fixed particle is outside the
+    /// restricted operator: the estimate is that of the same weights with it
+    /// zeroed, to round-off (the mat-vec then takes its per-neighbour path,
+    /// which sums each row in one running sum, not four).
+    #[test]
+    fn a_non_finite_weight_to_a_fixed_column_is_ignored() {
+        let side = 12;
+        let pts: Vec<[f64; 2]> = (0..side * side)
+            .map(|k| [(k % side) as f64, (k / side) as f64])
+            .collect();
+        let nbrs = NeighbourList::build(&pts, &vec![1.5; pts.len()]).unwrap();
+        let free: Vec<bool> = (0..pts.len())
+            .map(|k| k % side != 0 && k / side != 0)
+            .collect();
+        // a 9-point Laplacian: -1 to each neighbour, the diagonal closing the row
+        let (off, idx) = (nbrs.offsets(), nbrs.indices());
+        let mut w = vec![0.0; nbrs.nnz()];
+        for i in 0..pts.len() {
+            let mut diag = 0.0;
+            for k in off[i]..off[i + 1] {
+                if idx[k] as usize != i {
+                    w[k] = 1.0;
+                    diag -= 1.0;
+                }
+            }
+            let own = (off[i]..off[i + 1])
+                .find(|&k| idx[k] as usize == i)
+                .unwrap();
+            w[own] = diag;
+        }
+        let clean = estimate(&nbrs, &w, &free);
+        // row 13 (free) reaches particle 0 (fixed)
+        let k = (off[13]..off[14]).find(|&k| idx[k] == 0).unwrap();
+        let mut dirty = w.clone();
+        dirty[k] = f64::INFINITY;
+        let mut zeroed = w.clone();
+        zeroed[k] = 0.0;
+        let (a, b) = (
+            estimate(&nbrs, &dirty, &free),
+            estimate(&nbrs, &zeroed, &free),
+        );
+        // eigenvalues to round-off of the spectral radius, the step to 1e-12
+        let rho = b.spectral_radius;
+        assert!(
+            (a.max_real - b.max_real).abs() <= 1e-12 * rho,
+            "{a:?} {b:?}"
+        );
+        assert!((a.spectral_radius - rho).abs() <= 1e-12 * rho);
+        assert!((a.stable_dt - b.stable_dt).abs() <= 1e-12 * b.stable_dt);
+        assert_eq!(a.real_bound, b.real_bound);
+        // a finite weight to a fixed particle changes nothing (fast path both)
+        assert_eq!(clean, b);
+        assert!(a.max_real < 0.0 && a.stable_dt > 0.0, "{a:?}");
+    }
+
     /// The AVX2 sweep has the bits of the portable one.
     #[test]
     fn both_sweeps_give_the_same_bits() {
