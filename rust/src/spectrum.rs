@@ -100,9 +100,16 @@ const ORTH: usize = 1024;
 /// products; the second update fused with the norm. Over blocks of [`ORTH`]
 /// entries in parallel, block sums added in block order.
 fn orthogonalise(basis: &[Vec<f64>], w: &mut [f64]) -> (Vec<f64>, f64) {
-    let m = basis.len();
     let parallel = w.len() > 4 * ORTH;
-    let total = |parts: Vec<Vec<f64>>| -> Vec<f64> {
+    // one sweep: `sweep(block c, h, dots)` on every block, the blocks'
+    // results added in block order
+    let blocks = |w: &mut [f64], h: &[f64], dots: bool| -> Vec<f64> {
+        let one = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, h, dots);
+        let parts: Vec<Vec<f64>> = if parallel {
+            w.par_chunks_mut(ORTH).enumerate().map(one).collect()
+        } else {
+            w.chunks_mut(ORTH).enumerate().map(one).collect()
+        };
         let mut sum = vec![0.0; parts.first().map_or(0, Vec::len)];
         for p in &parts {
             for (s, x) in sum.iter_mut().zip(p) {
@@ -111,26 +118,10 @@ fn orthogonalise(basis: &[Vec<f64>], w: &mut [f64]) -> (Vec<f64>, f64) {
         }
         sum
     };
-    // (no update in the first sweep: an empty list of coefficients)
-    let first = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &[], true);
-    let h1 = total(if parallel {
-        w.par_chunks_mut(ORTH).enumerate().map(first).collect()
-    } else {
-        w.chunks_mut(ORTH).enumerate().map(first).collect()
-    });
-    let second = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &h1, true);
-    let h2 = total(if parallel {
-        w.par_chunks_mut(ORTH).enumerate().map(second).collect()
-    } else {
-        w.chunks_mut(ORTH).enumerate().map(second).collect()
-    });
-    let last = |(c, wb): (usize, &mut [f64])| sweep(basis, c, wb, &h2, false);
-    let norm2 = total(if parallel {
-        w.par_chunks_mut(ORTH).enumerate().map(last).collect()
-    } else {
-        w.chunks_mut(ORTH).enumerate().map(last).collect()
-    });
-    let coeffs = (0..m).map(|j| h1[j] + h2[j]).collect();
+    let h1 = blocks(w, &[], true); // (no update in the first sweep)
+    let h2 = blocks(w, &h1, true);
+    let norm2 = blocks(w, &h2, false);
+    let coeffs = h1.iter().zip(&h2).map(|(a, b)| a + b).collect();
     (coeffs, norm2.first().copied().unwrap_or(0.0).sqrt())
 }
 
