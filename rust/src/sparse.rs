@@ -180,6 +180,17 @@ pub fn stream_sum(data: &[f64]) -> f64 {
         .sum()
 }
 
+/// `f` run on a pool of `threads` threads (for the unit tests that check
+/// that a result does not depend on the thread count).
+#[cfg(test)]
+pub(crate) fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool for a test")
+        .install(f)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -199,13 +210,7 @@ mod tests {
             let plain: f64 = x.iter().zip(&b).map(|(p, q)| p * q).sum();
             let bits: Vec<u64> = [1, 2, 3]
                 .iter()
-                .map(|&t| {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(t)
-                        .build()
-                        .unwrap();
-                    pool.install(|| dot(&x, &b)).to_bits()
-                })
+                .map(|&t| on_threads(t, || dot(&x, &b)).to_bits())
                 .collect();
             assert!(bits.iter().all(|&v| v == bits[0]), "n = {n}");
             let scale: f64 = x.iter().zip(&b).map(|(p, q)| (p * q).abs()).sum();

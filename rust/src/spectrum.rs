@@ -377,12 +377,8 @@ mod tests {
             let runs: Vec<(Vec<f64>, Vec<f64>, f64)> = [1, 2, 3]
                 .iter()
                 .map(|&t| {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(t)
-                        .build()
-                        .unwrap();
                     let mut w = w0.clone();
-                    let (c, beta) = pool.install(|| orthogonalise(&v, &mut w));
+                    let (c, beta) = sparse::on_threads(t, || orthogonalise(&v, &mut w));
                     (w, c, beta)
                 })
                 .collect();
