@@ -92,26 +92,25 @@ pub fn apply_blocked(nbrs: &NeighbourList, weights: &[f64], m: usize, f: &[f64],
 pub const BLOCK: usize = 1 << 14;
 
 /// `sum_i a_i b_i`: blocks of [`BLOCK`] summed in parallel, then added in
-/// block order (one block, no thread hand-off, for short vectors). Within a
-/// block, eight running sums (entry i into sum i mod 8) combined pairwise: a
-/// fixed order, so the same bits for any thread count, and eight independent
-/// additions in flight instead of one chain, whose every addition waits on
-/// the one before (1.5x faster on 1681 entries here).
+/// block order (one block, no thread hand-off, for short vectors); each
+/// block by [`dot_serial`]: a fixed order, so the same bits for any thread
+/// count.
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let block = dot_serial;
     if a.len() <= BLOCK {
-        return block(a, b);
+        return dot_serial(a, b);
     }
     a.par_chunks(BLOCK)
         .zip(b.par_chunks(BLOCK))
-        .map(|(x, y)| block(x, y))
+        .map(|(x, y)| dot_serial(x, y))
         .collect::<Vec<f64>>()
         .iter()
         .sum()
 }
 
 /// `sum_i a_i b_i` in one thread: eight running sums (entry i into sum
-/// i mod 8; the slices' common length) combined pairwise, then the tail.
+/// i mod 8; the slices' common length) combined pairwise, then the tail:
+/// eight independent additions in flight instead of one chain whose every
+/// addition waits on the one before (1.5x faster on 1681 entries here).
 /// Inlined, so that it is compiled for its caller's target features.
 #[inline(always)]
 pub fn dot_serial(x: &[f64], y: &[f64]) -> f64 {
