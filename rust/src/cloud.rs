@@ -18,6 +18,21 @@ pub const MAX_MAGNITUDE: f64 = 1e100;
 /// Smallest accepted smoothing length.
 pub const MIN_MAGNITUDE: f64 = 1e-100;
 
+/// Below this many values the validation passes and copies of the build run
+/// on the calling thread: on a small cloud a parallel call costs more than it
+/// saves (the results are the same either way).
+pub(crate) const PARALLEL_MIN: usize = 1 << 15;
+
+/// The index of the first value for which `bad` holds, in order, whatever
+/// the thread count (so an error names the same entry on any machine).
+pub(crate) fn first_index(v: &[f64], bad: impl Fn(f64) -> bool + Sync) -> Option<usize> {
+    if v.len() < PARALLEL_MIN {
+        v.iter().position(|&x| bad(x))
+    } else {
+        v.par_iter().position_first(|&x| bad(x))
+    }
+}
+
 /// Particles in D dimensions with their smoothing lengths h (one per particle).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cloud<const D: usize> {
@@ -42,34 +57,30 @@ impl<const D: usize> Cloud<D> {
                 ),
             ));
         }
-        let n = points.len() / D;
-        let mut pts = Vec::with_capacity(n);
-        for (i, row) in points.chunks_exact(D).enumerate() {
-            let mut p = [0.0; D];
-            for (k, &v) in row.iter().enumerate() {
-                if !v.is_finite() {
-                    return Err(CoreError::input(
-                        format!("points[{i}, {k}]"),
-                        format!("coordinate is {v}; positions must be finite"),
-                    ));
-                }
-                if v.abs() > MAX_MAGNITUDE {
-                    return Err(CoreError::input(
-                        format!("points[{i}, {k}]"),
-                        format!("coordinate is {v}; |x| above {MAX_MAGNITUDE:e} cannot be squared safely (rescale)"),
-                    ));
-                }
-                p[k] = v;
-            }
-            pts.push(p);
+        // the first bad coordinate in row-major order, whatever the thread count
+        if let Some(pos) = first_index(points, |v| !v.is_finite() || v.abs() > MAX_MAGNITUDE) {
+            let (i, k, v) = (pos / D, pos % D, points[pos]);
+            let why = if !v.is_finite() {
+                format!("coordinate is {v}; positions must be finite")
+            } else {
+                format!("coordinate is {v}; |x| above {MAX_MAGNITUDE:e} cannot be squared safely (rescale)")
+            };
+            return Err(CoreError::input(format!("points[{i}, {k}]"), why));
         }
+        let row = |r: &[f64]| -> [f64; D] {
+            let mut p = [0.0; D];
+            p.copy_from_slice(r);
+            p
+        };
+        let pts: Vec<[f64; D]> = if points.len() < PARALLEL_MIN {
+            points.chunks_exact(D).map(row).collect()
+        } else {
+            points.par_chunks_exact(D).map(row).collect()
+        };
+        let n = pts.len();
         let given = h.len();
         let h = broadcast_positive("h", h, n)?;
-        if let Some((i, &x)) = h
-            .iter()
-            .enumerate()
-            .find(|(_, x)| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(*x))
-        {
+        if let Some(i) = first_index(&h, |x| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&x)) {
             let name = if given == 1 {
                 "h".to_string()
             } else {
@@ -78,8 +89,9 @@ impl<const D: usize> Cloud<D> {
             return Err(CoreError::input(
                 name,
                 format!(
-                    "value is {x:e}; smoothing lengths must lie in [{MIN_MAGNITUDE:e}, {MAX_MAGNITUDE:e}] \
-                     (h^3 must not overflow or underflow; rescale)"
+                    "value is {:e}; smoothing lengths must lie in [{MIN_MAGNITUDE:e}, {MAX_MAGNITUDE:e}] \
+                     (h^3 must not overflow or underflow; rescale)",
+                    h[i]
                 ),
             ));
         }
@@ -98,7 +110,11 @@ impl<const D: usize> Cloud<D> {
 
     /// Kernel support radius 2 h_i of every particle.
     pub fn support_radii(&self) -> Vec<f64> {
-        self.h.iter().map(|h| SUPPORT * h).collect()
+        if self.h.len() < PARALLEL_MIN {
+            self.h.iter().map(|h| SUPPORT * h).collect()
+        } else {
+            self.h.par_iter().map(|h| SUPPORT * h).collect()
+        }
     }
 
     /// The neighbour list of the cloud: j with |x_j - x_i| <= 2 h_i, i included.
@@ -198,30 +214,33 @@ pub fn broadcast_positive(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>> 
 /// positive (`strict`) or non-negative. The error names `field[i]` (or
 /// `field` for a single broadcast value).
 pub fn broadcast(field: &str, v: &[f64], n: usize, strict: bool) -> Result<Vec<f64>> {
-    let out = match v.len() {
-        1 => vec![v[0]; n],
-        m if m == n => v.to_vec(),
-        m => {
-            return Err(CoreError::input(
-                field,
-                format!("expected 1 or {n} values (one per particle), got {m}"),
-            ))
-        }
+    if v.len() != 1 && v.len() != n {
+        return Err(CoreError::input(
+            field,
+            format!(
+                "expected 1 or {n} values (one per particle), got {}",
+                v.len()
+            ),
+        ));
+    }
+    let value = |i: usize| if v.len() == 1 { v[0] } else { v[i] };
+    let out: Vec<f64> = if n < PARALLEL_MIN {
+        (0..n).map(value).collect()
+    } else {
+        (0..n).into_par_iter().map(value).collect()
     };
-    for (i, &x) in out.iter().enumerate() {
-        let ok = x.is_finite() && if strict { x > 0.0 } else { x >= 0.0 };
-        if !ok {
-            let name = if v.len() == 1 {
-                field.to_string()
-            } else {
-                format!("{field}[{i}]")
-            };
-            let rule = if strict { "positive" } else { "non-negative" };
-            return Err(CoreError::input(
-                name,
-                format!("value is {x}; it must be {rule} and finite"),
-            ));
-        }
+    let bad = |x: f64| !(x.is_finite() && if strict { x > 0.0 } else { x >= 0.0 });
+    if let Some(i) = first_index(&out, bad) {
+        let name = if v.len() == 1 {
+            field.to_string()
+        } else {
+            format!("{field}[{i}]")
+        };
+        let rule = if strict { "positive" } else { "non-negative" };
+        return Err(CoreError::input(
+            name,
+            format!("value is {}; it must be {rule} and finite", out[i]),
+        ));
     }
     Ok(out)
 }
@@ -234,10 +253,10 @@ pub fn check_field(field: &str, v: &[f64], n: usize) -> Result<()> {
             format!("expected {n} values (one per particle), got {}", v.len()),
         ));
     }
-    if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+    if let Some(i) = first_index(v, |x| !x.is_finite()) {
         return Err(CoreError::input(
             format!("{field}[{i}]"),
-            format!("value is {x}; it must be finite"),
+            format!("value is {}; it must be finite", v[i]),
         ));
     }
     Ok(())
@@ -245,8 +264,59 @@ pub fn check_field(field: &str, v: &[f64], n: usize) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::Cloud;
+    use super::{broadcast, Cloud, PARALLEL_MIN};
     use crate::kernel::{Kernel, KernelKind};
+
+    /// Above the serial threshold, validation still names the first bad entry
+    /// in order (coordinates row-major, then h), on any thread count.
+    #[test]
+    fn large_clouds_name_their_first_bad_entry() {
+        let n = 2 * PARALLEL_MIN + 5;
+        let good: Vec<f64> = (0..2 * n).map(|k| k as f64 * 1e-3).collect();
+        let mut pts = good.clone();
+        pts[2 * 40_001 + 1] = f64::NAN;
+        pts[2 * 50_000] = 1e200; // later: not the one named
+        let message = |r: crate::error::Result<Cloud<2>>| r.unwrap_err().to_string();
+        for threads in [1, 3] {
+            crate::sparse::on_threads(threads, || {
+                let e = message(Cloud::<2>::from_flat(&pts, &[0.1]));
+                assert!(e.contains("points[40001, 1]") && e.contains("NaN"), "{e}");
+                let mut far = good.clone();
+                far[2 * 60_000] = -1e200;
+                let e = message(Cloud::<2>::from_flat(&far, &[0.1]));
+                assert!(
+                    e.contains("points[60000, 0]") && e.contains("rescale"),
+                    "{e}"
+                );
+                let mut h = vec![0.1; n];
+                h[33_333] = 0.0;
+                h[44_444] = f64::INFINITY;
+                let e = message(Cloud::<2>::from_flat(&good, &h));
+                assert!(e.contains("h[33333]"), "{e}");
+                h[33_333] = 1e-200; // positive: past the broadcast check, out of range
+                h[44_444] = 1e200; // out of range, later
+                let e = message(Cloud::<2>::from_flat(&good, &h));
+                assert!(
+                    e.contains("h[33333]") && e.contains("smoothing lengths"),
+                    "{e}"
+                );
+                let e = message(Cloud::<2>::from_flat(&good, &[-1.0]));
+                assert!(e.contains("h:") || e.starts_with("h"), "{e}");
+                let cloud = Cloud::<2>::from_flat(&good, &[0.25]).unwrap();
+                assert_eq!(cloud.len(), n);
+                assert!(cloud
+                    .points
+                    .iter()
+                    .enumerate()
+                    .all(|(i, p)| p[0] == good[2 * i] && p[1] == good[2 * i + 1]));
+                assert!(cloud.h.iter().all(|&x| x == 0.25));
+                let v: Vec<f64> = (0..n).map(|i| i as f64).collect();
+                assert_eq!(broadcast("v", &v, n, false).unwrap(), v);
+                let e = broadcast("v", &v, n, true).unwrap_err().to_string();
+                assert!(e.contains("v[0]") && e.contains("positive"), "{e}");
+            });
+        }
+    }
 
     /// The volumes, four particles per lane set, have the bits of the plain
     /// per-particle sum `V_i = h^D / (sigma sum_j f(|x_j - x_i|^2 / h^2))` in

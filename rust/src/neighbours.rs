@@ -16,6 +16,7 @@ use std::collections::HashMap;
 
 use rayon::prelude::*;
 
+use crate::cloud::PARALLEL_MIN;
 use crate::error::{CoreError, Result};
 
 /// Particles per parallel work item.
@@ -75,13 +76,37 @@ impl NeighbourList {
     /// indices are copied in parallel: a serial copy of ~20 N values held
     /// back the two-thread build).
     fn from_chunks(n: usize, chunks: Vec<(Vec<u32>, Vec<u32>)>) -> Self {
-        let nnz = chunks.iter().map(|c| c.1.len()).sum();
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0);
+        // each chunk's offsets from its first entry (the running sum of the
+        // chunks before it), filled in parallel: integer sums, exact
+        let mut firsts = Vec::with_capacity(chunks.len());
+        let mut nnz = 0;
+        for (_, idx) in &chunks {
+            firsts.push(nnz);
+            nnz += idx.len();
+        }
+        let mut offsets = vec![0usize; n + 1];
+        let mut rows = Vec::with_capacity(chunks.len());
+        let mut rest = &mut offsets[1..];
         for (counts, _) in &chunks {
-            for &c in counts {
-                offsets.push(offsets.last().unwrap() + c as usize);
-            }
+            let (head, tail) = rest.split_at_mut(counts.len());
+            rows.push(head);
+            rest = tail;
+        }
+        let fill =
+            |((dst, (counts, _)), &first): ((&mut [usize], &(Vec<u32>, Vec<u32>)), &usize)| {
+                let mut end = first;
+                for (o, &c) in dst.iter_mut().zip(counts) {
+                    end += c as usize;
+                    *o = end;
+                }
+            };
+        if n < PARALLEL_MIN {
+            rows.into_iter().zip(&chunks).zip(&firsts).for_each(fill);
+        } else {
+            rows.into_par_iter()
+                .zip(&chunks)
+                .zip(&firsts)
+                .for_each(fill);
         }
         let mut indices = vec![0u32; nnz];
         let mut pieces = Vec::with_capacity(chunks.len());
@@ -199,15 +224,34 @@ enum Cells<const D: usize> {
 impl<const D: usize> Grid<D> {
     fn new(points: &[[f64; D]], radius: &[f64], table: CellTable) -> Result<Self> {
         let n = points.len();
-        let cell = radius.iter().cloned().fold(0.0, f64::max);
-        let mut lo = [f64::INFINITY; D];
-        let mut hi = [f64::NEG_INFINITY; D];
-        for p in points {
+        // maxima and minima are exact in any order: the same grid for any thread count
+        let cell = if n < PARALLEL_MIN {
+            radius.iter().cloned().fold(0.0, f64::max)
+        } else {
+            radius.par_iter().cloned().reduce(|| 0.0, f64::max)
+        };
+        let empty = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
+        let widen = |(mut lo, mut hi): ([f64; D], [f64; D]), p: &[f64; D]| {
             for k in 0..D {
                 lo[k] = lo[k].min(p[k]);
                 hi[k] = hi[k].max(p[k]);
             }
-        }
+            (lo, hi)
+        };
+        let (lo, hi) = if n < PARALLEL_MIN {
+            points.iter().fold(empty, widen)
+        } else {
+            points.par_iter().fold(|| empty, widen).reduce(
+                || empty,
+                |(mut lo, mut hi), (blo, bhi)| {
+                    for k in 0..D {
+                        lo[k] = lo[k].min(blo[k]);
+                        hi[k] = hi[k].max(bhi[k]);
+                    }
+                    (lo, hi)
+                },
+            )
+        };
         let mut dims = [1usize; D];
         let mut ncells = 1.0f64;
         for k in 0..D {
@@ -287,7 +331,12 @@ impl<const D: usize> Grid<D> {
             grid.sorted = keyed.into_iter().map(|k| k.1).collect();
             grid.cells = Cells::Hashed(map);
         }
-        grid.sorted_points = grid.sorted.iter().map(|&j| points[j as usize]).collect();
+        let at = |&j: &u32| points[j as usize];
+        grid.sorted_points = if n < PARALLEL_MIN {
+            grid.sorted.iter().map(at).collect()
+        } else {
+            grid.sorted.par_iter().map(at).collect()
+        };
         Ok(grid)
     }
 

@@ -103,6 +103,45 @@ fn same_list_for_any_thread_count() {
     assert_eq!(a, b);
 }
 
+/// A cloud large enough for the grid's parallel passes (bounding box, sorted
+/// positions, row offsets): every sampled row equals brute force, the offsets
+/// run over every entry, and the list is the same on 1 and 3 threads, with
+/// both cell tables.
+#[test]
+fn large_cloud_rows_match_brute_force_on_any_thread_count() {
+    let n = 60_000;
+    let flat = random(n, 2, 1.0, 23);
+    let pts = to_points::<2>(&flat);
+    let radius: Vec<f64> = (0..n)
+        .map(|i| 0.006 + 0.004 * ((i % 7) as f64 / 7.0))
+        .collect();
+    let pool = |t| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .unwrap()
+    };
+    for table in [CellTable::Dense, CellTable::Hashed] {
+        let one = pool(1).install(|| NeighbourList::build_with(&pts, &radius, table).unwrap());
+        let three = pool(3).install(|| NeighbourList::build_with(&pts, &radius, table).unwrap());
+        assert_eq!(one, three, "{table:?}");
+        assert_eq!(one.offsets()[n], one.nnz());
+        for i in (0..n).step_by(397) {
+            let r2 = radius[i] * radius[i];
+            let want: Vec<u32> = (0..n)
+                .filter(|&j| {
+                    let (dx, dy) = (pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]);
+                    dx * dx + dy * dy <= r2 || j == i
+                })
+                .map(|j| j as u32)
+                .collect();
+            let mut got = one.of(i).to_vec();
+            got.sort_unstable();
+            assert_eq!(got, want, "row {i}, {table:?}");
+        }
+    }
+}
+
 #[test]
 fn unresolvable_span_is_an_error() {
     let pts = vec![[0.0, 0.0], [1e300, 0.0]];
