@@ -85,28 +85,25 @@ impl NeighbourList {
             nnz += idx.len();
         }
         let mut offsets = vec![0usize; n + 1];
-        let mut rows = Vec::with_capacity(chunks.len());
+        // (destination rows, their counts, the running sum before them) per chunk
+        let mut jobs = Vec::with_capacity(chunks.len());
         let mut rest = &mut offsets[1..];
-        for (counts, _) in &chunks {
+        for ((counts, _), &first) in chunks.iter().zip(&firsts) {
             let (head, tail) = rest.split_at_mut(counts.len());
-            rows.push(head);
+            jobs.push((head, &counts[..], first));
             rest = tail;
         }
-        let fill =
-            |((dst, (counts, _)), &first): ((&mut [usize], &(Vec<u32>, Vec<u32>)), &usize)| {
-                let mut end = first;
-                for (o, &c) in dst.iter_mut().zip(counts) {
-                    end += c as usize;
-                    *o = end;
-                }
-            };
+        let fill = |(dst, counts, first): (&mut [usize], &[u32], usize)| {
+            let mut end = first;
+            for (o, &c) in dst.iter_mut().zip(counts) {
+                end += c as usize;
+                *o = end;
+            }
+        };
         if n < PARALLEL_MIN {
-            rows.into_iter().zip(&chunks).zip(&firsts).for_each(fill);
+            jobs.into_iter().for_each(fill);
         } else {
-            rows.into_par_iter()
-                .zip(&chunks)
-                .zip(&firsts)
-                .for_each(fill);
+            jobs.into_par_iter().for_each(fill);
         }
         let mut indices = vec![0u32; nnz];
         let mut pieces = Vec::with_capacity(chunks.len());
