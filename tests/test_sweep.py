@@ -563,3 +563,17 @@ def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
         assert row[col] > 0, col
     assert row["speedup"] == pytest.approx(row["sequential_s"] / row["parallel_s"])
     assert row["speedup_same_work"] == pytest.approx(row["serial_sweep_s"] / row["parallel_s"])
+    assert row["ceiling_s"] > 0
+    assert row["ceiling_speedup"] == pytest.approx(row["sequential_s"] / row["ceiling_s"])
+    assert row["of_ceiling"] == pytest.approx(row["speedup"] / row["ceiling_speedup"])
+
+
+def test_ceiling_gives_each_worker_of_the_kept_pool_one_batch() -> None:
+    # the machine's ceiling in the benchmark: started workers, one batch of solves each
+    scenes = [r.scene for r in SWEEP.expand(BASE, {"g_level": [200.0, 210.0, 220.0]})]
+    wall = SWEEP._ceiling(scenes, 2, "process")
+    assert wall > 0
+    pool, size = SWEEP._KEPT[0]
+    assert size == 2
+    # each batch is the scenes solved in turn, timed in the worker
+    assert pool.submit(SWEEP._solve_batch, scenes[:1]).result() > 0

@@ -874,6 +874,38 @@ class _Inline(cf.Executor):
         return fut
 
 
+def _solve_batch(scenes: Sequence[Scene]) -> float:
+    """Solve ``scenes`` one after another in this process (no files); the wall
+    seconds. A task of :func:`_ceiling`."""
+    t0 = time.perf_counter()
+    for s in scenes:
+        run(s, progress=False)
+    return time.perf_counter() - t0
+
+
+def _ceiling(scenes: Sequence[Scene], workers: int, executor: str) -> float:
+    """Wall seconds for ``workers`` workers, started and idle before the clock
+    starts, to solve ``scenes`` between them: one batch of an equal share each,
+    no files, no per-run scheduling. What ``workers`` concurrent solvers get
+    from this machine, the most any sweep could: the kept default pool's
+    processes (threads of this process for ``executor="thread"``)."""
+    pool: cf.Executor
+    if executor == "thread":
+        pool = cf.ThreadPoolExecutor(max_workers=workers)
+    else:
+        pool = default_pool(workers, len(scenes))
+        cf.wait([pool.submit(_ready) for _ in range(workers)])
+    try:
+        t0 = time.perf_counter()
+        batches = [pool.submit(_solve_batch, list(scenes[k::workers])) for k in range(workers)]
+        for fut in batches:
+            fut.result()
+        return time.perf_counter() - t0
+    finally:
+        if executor == "thread":
+            pool.shutdown(wait=True)
+
+
 def overhead_benchmark(
     runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6, executor: str = "process"
 ) -> pl.DataFrame:
@@ -908,7 +940,13 @@ def overhead_benchmark(
     the CPU time of both (parent and the reaped workers: pool start,
     imports, writing, scheduling): sequential_cpu_s, parallel_cpu_s,
     cpu_overhead_ms per run, a figure that other load on the machine does
-    not inflate. One row per repeat.
+    not inflate; and the machine's own ceiling, measured after the sweep:
+    ceiling_s (``workers`` started workers solving the same scenes in one
+    batch each, no files: :func:`_ceiling`), ceiling_speedup
+    (``sequential_s / ceiling_s``: two solvers side by side on this machine
+    are slower than one alone, by whatever the hardware shares) and
+    of_ceiling (``speedup / ceiling_speedup``: the fraction of the attainable
+    speed-up the sweep delivered). One row per repeat.
     """
     if executor not in ("process", "thread", "warm"):
         raise InputError(f"executor: expected 'process', 'thread' or 'warm', got {executor!r}", "executor")
@@ -954,6 +992,7 @@ def overhead_benchmark(
             warm = executor == "warm"  # its workers are not reaped: their CPU is not counted
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
+        ceiling = _ceiling(scenes, workers, executor)
         inside = [s["task_time"] - s["solve_time"] for s in st]
         first_start = min(s["finished"] - s["task_time"] for s in st) - wall0
         rows.append(
@@ -974,6 +1013,9 @@ def overhead_benchmark(
                 "sequential_cpu_s": sequential_cpu,
                 "parallel_cpu_s": None if warm else parallel_cpu,
                 "cpu_overhead_ms": None if warm else 1e3 * (parallel_cpu - sequential_cpu) / runs,
+                "ceiling_s": ceiling,
+                "ceiling_speedup": sequential / ceiling,
+                "of_ceiling": (sequential / parallel) / (sequential / ceiling),
             }
         )
     return pl.DataFrame(rows, schema_overrides={"parallel_cpu_s": pl.Float64, "cpu_overhead_ms": pl.Float64})
