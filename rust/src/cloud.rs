@@ -301,7 +301,7 @@ mod tests {
                     "{e}"
                 );
                 let e = message(Cloud::<2>::from_flat(&good, &[-1.0]));
-                assert!(e.contains("h:") || e.starts_with("h"), "{e}");
+                assert!(e.starts_with("h: value is -1;"), "{e}");
                 let cloud = Cloud::<2>::from_flat(&good, &[0.25]).unwrap();
                 assert_eq!(cloud.len(), n);
                 assert!(cloud
