@@ -131,6 +131,20 @@ def test_scene_key_fast_path_for_float_lists_is_the_generic_encoding() -> None:
     assert _canonical(mixed) == [1.0, 2.0, True]
 
 
+def test_scene_key_fast_path_for_leaves_is_the_generic_encoding() -> None:
+    import numpy as np
+    from shsph.sweep import _canonical
+
+    # a float takes the leaf fast path, a numpy float the general numeric one: the same encoding
+    for v in (2.5, -0.0, 1e-300, float("inf"), float("-inf"), float("nan")):
+        assert repr(_canonical(v)) == repr(_canonical(np.float64(v)))
+    assert _canonical(True) is True
+    assert _canonical(np.bool_(False)) is False
+    assert _canonical("iron") == "iron"
+    assert _canonical(None) is None
+    assert _canonical(280) == _canonical(280.0) == 280.0
+
+
 def test_local_pool_caps_the_workers_threads_and_restores_the_environment() -> None:
     # polars sizes its pool at import, before a worker's initializer runs: the caps must be in the
     # environment the workers are spawned with, and the parent's environment must be left as it was

@@ -228,12 +228,28 @@ FIELDS: dict[str, _Field] = {
 # ---------------------------------------------------------------- the stable key
 
 
+# per dataclass type, the fields its equality looks at (notes and sources are not)
+_COMPARED: dict[type, tuple[str, ...]] = {}
+
+
+def _compared(cls: type) -> tuple[str, ...]:
+    names = _COMPARED.get(cls)
+    if names is None:
+        names = _COMPARED[cls] = tuple(f.name for f in fields(cls) if f.compare)
+    return names
+
+
 def _canonical(obj: Any) -> Any:
+    kind = type(obj)
+    # the common leaves first (a scene has hundreds): the same values as the general cases below
+    if kind is float:
+        return obj if math.isfinite(obj) else repr(obj)
+    if kind is str or kind is bool or obj is None:
+        return obj
     if is_dataclass(obj) and not isinstance(obj, type):
-        out: dict[str, Any] = {"__type__": type(obj).__name__}
-        for f in fields(obj):
-            if f.compare:  # what dataclass equality looks at (notes and sources are not)
-                out[f.name] = _canonical(getattr(obj, f.name))
+        out: dict[str, Any] = {"__type__": kind.__name__}
+        for name in _compared(kind):
+            out[name] = _canonical(getattr(obj, name))
         return out
     if isinstance(obj, Mapping):
         return {str(k): _canonical(obj[k]) for k in sorted(obj, key=str)}
