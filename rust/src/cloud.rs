@@ -23,6 +23,16 @@ pub const MIN_MAGNITUDE: f64 = 1e-100;
 /// saves (the results are the same either way).
 pub(crate) const PARALLEL_MIN: usize = 1 << 15;
 
+/// `(0..n).map(f).collect()`, in parallel for `n >= PARALLEL_MIN`: the same
+/// values either way (each element depends on its index alone).
+pub(crate) fn collect_indexed<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+    if n < PARALLEL_MIN {
+        (0..n).map(f).collect()
+    } else {
+        (0..n).into_par_iter().map(f).collect()
+    }
+}
+
 /// The index of the first value for which `bad` holds, in order, whatever
 /// the thread count (so an error names the same entry on any machine).
 /// A large input is scanned in parallel for any bad value, and only then
@@ -69,17 +79,12 @@ impl<const D: usize> Cloud<D> {
             };
             return Err(CoreError::input(format!("points[{i}, {k}]"), why));
         }
-        let row = |r: &[f64]| -> [f64; D] {
+        let n = points.len() / D;
+        let pts: Vec<[f64; D]> = collect_indexed(n, |i| {
             let mut p = [0.0; D];
-            p.copy_from_slice(r);
+            p.copy_from_slice(&points[D * i..D * (i + 1)]);
             p
-        };
-        let pts: Vec<[f64; D]> = if points.len() < PARALLEL_MIN {
-            points.chunks_exact(D).map(row).collect()
-        } else {
-            points.par_chunks_exact(D).map(row).collect()
-        };
-        let n = pts.len();
+        });
         let given = h.len();
         let h = broadcast_positive("h", h, n)?;
         if let Some(i) = first_index(&h, |x| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&x)) {
@@ -112,11 +117,7 @@ impl<const D: usize> Cloud<D> {
 
     /// Kernel support radius 2 h_i of every particle.
     pub fn support_radii(&self) -> Vec<f64> {
-        if self.h.len() < PARALLEL_MIN {
-            self.h.iter().map(|h| SUPPORT * h).collect()
-        } else {
-            self.h.par_iter().map(|h| SUPPORT * h).collect()
-        }
+        collect_indexed(self.h.len(), |i| SUPPORT * self.h[i])
     }
 
     /// The neighbour list of the cloud: j with |x_j - x_i| <= 2 h_i, i included.
@@ -225,12 +226,7 @@ pub fn broadcast(field: &str, v: &[f64], n: usize, strict: bool) -> Result<Vec<f
             ),
         ));
     }
-    let value = |i: usize| if v.len() == 1 { v[0] } else { v[i] };
-    let out: Vec<f64> = if n < PARALLEL_MIN {
-        (0..n).map(value).collect()
-    } else {
-        (0..n).into_par_iter().map(value).collect()
-    };
+    let out = collect_indexed(n, |i| if v.len() == 1 { v[0] } else { v[i] });
     let bad = |x: f64| !(x.is_finite() && if strict { x > 0.0 } else { x >= 0.0 });
     if let Some(i) = first_index(&out, bad) {
         let name = if v.len() == 1 {

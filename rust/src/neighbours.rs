@@ -16,7 +16,7 @@ use std::collections::HashMap;
 
 use rayon::prelude::*;
 
-use crate::cloud::PARALLEL_MIN;
+use crate::cloud::{collect_indexed, PARALLEL_MIN};
 use crate::error::{CoreError, Result};
 
 /// Particles per parallel work item.
@@ -328,12 +328,8 @@ impl<const D: usize> Grid<D> {
             grid.sorted = keyed.into_iter().map(|k| k.1).collect();
             grid.cells = Cells::Hashed(map);
         }
-        let at = |&j: &u32| points[j as usize];
-        grid.sorted_points = if n < PARALLEL_MIN {
-            grid.sorted.iter().map(at).collect()
-        } else {
-            grid.sorted.par_iter().map(at).collect()
-        };
+        let sorted = &grid.sorted;
+        grid.sorted_points = collect_indexed(n, |k| points[sorted[k] as usize]);
         Ok(grid)
     }
 

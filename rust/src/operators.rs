@@ -320,12 +320,7 @@ impl Stencils {
             .collect();
         // the first failure in particle order, whatever the thread count
         results.into_iter().collect::<Result<Vec<()>>>()?;
-        let count = |i: usize| nbrs.count(i) as u32;
-        let counts = if n < crate::cloud::PARALLEL_MIN {
-            (0..n).map(count).collect()
-        } else {
-            (0..n).into_par_iter().map(count).collect()
-        };
+        let counts = crate::cloud::collect_indexed(n, |i| nbrs.count(i) as u32);
         Ok(Self {
             dim: D,
             options,
