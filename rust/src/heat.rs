@@ -20,6 +20,7 @@
 //! [`CoreError::Numerical`]. SI units: K, s, m, J/kg, W/(m K), J/mol.
 
 use crate::banded::{self, BandedLu};
+use crate::dissection::{self, SparseLu, Symbolic};
 use crate::cloud::broadcast;
 use crate::conduction::{Conduction, ConductionForm};
 use crate::error::{CoreError, Result};
@@ -28,6 +29,28 @@ use crate::rheology::GAS_CONSTANT;
 use crate::spectrum::{self, Spectrum};
 
 mod explicit;
+
+/// Largest cloud a sparse factor of the implicit system is tried on: its
+/// ordering and pattern cost ~0.15 s at 26k particles and grow as n log n,
+/// its factorisation as n^1.5 (see [`dissection`]).
+pub const SPARSE_MAX: usize = 150_000;
+
+/// A factor of the implicit steps' `I - c A`, reused while c stays.
+#[derive(Debug, Clone)]
+enum Factor {
+    Banded(BandedLu),
+    Sparse(SparseLu),
+}
+
+impl Factor {
+    /// Overwrite `b` with the solution.
+    fn solve(&self, b: &mut [f64]) {
+        match self {
+            Factor::Banded(lu) => lu.solve(b),
+            Factor::Sparse(lu) => lu.solve(b),
+        }
+    }
+}
 
 /// Stefan-Boltzmann constant, W/(m^2 K^4).
 pub const STEFAN_BOLTZMANN: f64 = 5.670_374_419e-8;
@@ -105,9 +128,11 @@ pub struct HeatSolver {
     bandwidth: usize,
     /// internal particle k is input particle order[k] (None: the same order)
     order: Option<Vec<usize>>,
-    /// the implicit steps' `I - c A` factored (banded LU), for one c: None
-    /// inside when it is not factored (too large, not diagonally dominant)
-    direct: Option<(f64, Option<BandedLu>)>,
+    /// the implicit steps' `I - c A` factored, for one c: None inside when
+    /// it is not factored (too large, not diagonally dominant)
+    direct: Option<(f64, Option<Factor>)>,
+    /// the most particles a sparse (nested-dissection) factor is tried on
+    sparse_max: usize,
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
@@ -341,6 +366,7 @@ impl HeatSolver {
             bandwidth,
             order: None,
             direct: None,
+            sparse_max: SPARSE_MAX,
             t_next: Vec::new(),
             halo: Vec::new(),
             stages: Default::default(),
@@ -552,8 +578,8 @@ impl HeatSolver {
                 let c = theta * dt;
                 self.factor_implicit(c);
                 let solved = match &self.direct {
-                    Some((_, Some(lu))) => {
-                        lu.solve(&mut rhs);
+                    Some((_, Some(factor))) => {
+                        factor.solve(&mut rhs);
                         Ok(rhs)
                     }
                     _ => self.solve_implicit(c, &rhs, self.t.clone()),
@@ -594,11 +620,16 @@ impl HeatSolver {
         (own, others)
     }
 
-    /// Factor `I - c A` (free rows; fixed rows are the identity) as a banded
-    /// LU for the steps that follow, where [`banded::worth_factoring`] says
-    /// the band is small enough and every free row is strictly diagonally
+    /// Factor `I - c A` (free rows; fixed rows are the identity) for the
+    /// steps that follow, where every free row is strictly diagonally
     /// dominant (elimination without pivoting is then stable; true of the
-    /// default M-matrix Laplacian for any c > 0). Kept until c changes.
+    /// default M-matrix Laplacian for any c > 0): as a banded LU where
+    /// [`banded::worth_factoring`] says the band is small enough, else as a
+    /// sparse LU on a nested-dissection order for up to [`SPARSE_MAX`]
+    /// particles where [`dissection::worth_factoring`] accepts its fill.
+    /// Fixed rules of the pattern alone (a run's path, and its bits, do not
+    /// depend on how its steps are split into calls). Kept until c changes;
+    /// the sparse pattern is kept for the next c.
     fn factor_implicit(&mut self, c: f64) {
         if matches!(self.direct, Some((k, _)) if k == c) {
             return;
@@ -612,17 +643,42 @@ impl HeatSolver {
             let (own, others) = self.row_weights(i);
             (1.0 - scale(i) * own).abs() > scale(i) * others
         });
-        let lu = (banded::worth_factoring(n, bw, bw) && dominant)
-            .then(|| {
-                BandedLu::factor(n, bw, bw, |i| {
-                    let (fixed, s) = (self.fixed[i], scale(i));
-                    let entries = (off[i]..off[i + 1])
-                        .filter(move |_| !fixed)
-                        .map(move |k| (idx[k] as usize, -s * w[k]));
-                    std::iter::once((i, 1.0)).chain(entries)
-                })
-            })
-            .flatten();
+        let fixed = &self.fixed;
+        let row = |i: usize| {
+            let (free, s) = (!fixed[i], scale(i));
+            let entries = (off[i]..off[i + 1])
+                .filter(move |_| free)
+                .map(move |k| (idx[k] as usize, -s * w[k]));
+            std::iter::once((i, 1.0)).chain(entries)
+        };
+        let previous = self.direct.take();
+        let banded = || {
+            banded::worth_factoring(n, bw, bw)
+                .then(|| BandedLu::factor(n, bw, bw, row))
+                .flatten()
+                .map(Factor::Banded)
+        };
+        let sparse = || {
+            let sym = match previous {
+                Some((_, Some(Factor::Sparse(lu)))) => lu.into_symbolic(),
+                _ => Symbolic::new(n, |i| row(i).map(|(j, _)| j)),
+            };
+            dissection::worth_factoring(&sym)
+                .then(|| SparseLu::factor(sym, row))
+                .flatten()
+                .map(Factor::Sparse)
+        };
+        // the band where it is small (its contiguous elimination is quicker
+        // than ordering the cloud up to its size limit), else the sparse factor
+        let lu = if !dominant {
+            None
+        } else if banded::worth_factoring(n, bw, bw) {
+            banded()
+        } else if n <= self.sparse_max {
+            sparse()
+        } else {
+            None
+        };
         self.direct = Some((c, lu));
     }
 
@@ -915,7 +971,7 @@ mod tests {
     }
 
     #[test]
-    fn banded_and_iterative_implicit_solves_agree() {
+    fn banded_sparse_and_iterative_implicit_solves_agree() {
         let mut s = lattice_solver(17);
         let n = s.t.len();
         // c far beyond the explicit limit (dx^2 / 4 ~ 1e-3): a stiff system
@@ -928,12 +984,26 @@ mod tests {
             let mut direct = rhs.clone();
             lu.solve(&mut direct);
             let iterative = s.solve_implicit(c, &rhs, rhs.clone()).unwrap();
+            // and the sparse factor of the same system
+            let mut wide = s.clone();
+            (wide.bandwidth, wide.direct) = (usize::MAX / 4, None);
+            wide.factor_implicit(c);
+            let Some((_, Some(sparse @ Factor::Sparse(_)))) = &wide.direct else {
+                panic!("c = {c}: a wide band should take the sparse factor");
+            };
+            let mut by_sparse = rhs.clone();
+            sparse.solve(&mut by_sparse);
             let scale = direct.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             let diff = direct
                 .iter()
                 .zip(&iterative)
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(diff <= 1e-10 * scale, "c = {c}: {diff:e}");
+            let diff = direct
+                .iter()
+                .zip(&by_sparse)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff <= 1e-12 * scale, "c = {c}: sparse {diff:e}");
             // fixed rows are x = rhs exactly
             assert!((0..n).filter(|&i| s.fixed[i]).all(|i| direct[i] == rhs[i]));
         }
@@ -952,19 +1022,49 @@ mod tests {
             direct.step_with(Integrator::CrankNicolson, 0.01).unwrap();
         }
         assert!(matches!(direct.direct, Some((c, Some(_))) if c == 0.005));
-        // the same steps through BiCGStab: a band the size rule refuses
+        assert!(matches!(direct.direct, Some((_, Some(Factor::Banded(_))))));
+        // the same steps through the sparse factor (a band the size rule
+        // refuses) and through BiCGStab (no sparse factor either)
+        let mut sparse = iterative.clone();
+        sparse.bandwidth = usize::MAX / 4;
         iterative.bandwidth = usize::MAX / 4;
+        iterative.sparse_max = 0;
         for _ in 0..5 {
+            sparse.step_with(Integrator::CrankNicolson, 0.01).unwrap();
             iterative
                 .step_with(Integrator::CrankNicolson, 0.01)
                 .unwrap();
         }
+        assert!(matches!(sparse.direct, Some((_, Some(Factor::Sparse(_))))));
         assert!(matches!(iterative.direct, Some((_, None))));
-        let diff = direct
-            .t
-            .iter()
-            .zip(&iterative.t)
-            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-        assert!(diff <= 1e-10, "{diff:e}");
+        for other in [&sparse, &iterative] {
+            let diff = direct
+                .t
+                .iter()
+                .zip(&other.t)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff <= 1e-10, "{diff:e}");
+        }
+    }
+
+    /// A new c refactors on the kept pattern: the same solution as a factor
+    /// made from scratch, bit for bit.
+    #[test]
+    fn the_sparse_pattern_is_reused_for_a_new_step() {
+        let mut s = lattice_solver(15);
+        s.bandwidth = usize::MAX / 4;
+        let mut fresh = s.clone();
+        s.factor_implicit(0.01);
+        s.factor_implicit(0.02);
+        fresh.factor_implicit(0.02);
+        let rhs: Vec<f64> = (0..s.t.len()).map(|i| 1.0 + (i as f64 * 0.3).sin()).collect();
+        let (mut a, mut b) = (rhs.clone(), rhs);
+        let (Some((_, Some(fa))), Some((_, Some(fb)))) = (&s.direct, &fresh.direct) else {
+            panic!("both factored");
+        };
+        assert!(matches!(fa, Factor::Sparse(_)));
+        fa.solve(&mut a);
+        fb.solve(&mut b);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
     }
 }

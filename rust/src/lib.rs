@@ -10,6 +10,7 @@
 
 pub mod banded;
 pub mod cloud;
+pub mod dissection;
 pub mod conduction;
 pub mod error;
 pub mod heat;
