@@ -665,6 +665,56 @@ mod tests {
         }
     }
 
+    /// Entry-by-entry elimination: the bits the sliced loops must keep.
+    pub(super) fn eliminate_plain(dense: &mut [f64], m: usize, s: usize) {
+        for k in 0..s {
+            for i in k + 1..m {
+                let l = dense[i * m + k] / dense[k * m + k];
+                dense[i * m + k] = l;
+                if l == 0.0 {
+                    continue;
+                }
+                for j in k + 1..m {
+                    dense[i * m + j] -= l * dense[k * m + j];
+                }
+            }
+        }
+    }
+
+    /// The row-slice elimination gives the bits of plain elimination (fronts
+    /// with zero multipliers, which both skip), and the AVX2 build those of
+    /// the portable one.
+    #[test]
+    fn elimination_keeps_the_bits_of_plain_elimination() {
+        let mut state = 5u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for (m, s) in [(1, 1), (5, 2), (40, 40), (70, 33), (100, 17), (64, 16)] {
+            let mut dense: Vec<f64> = (0..m * m)
+                .map(|e| if e % (m + 1) == 0 { m as f64 + 1.0 } else if e % 5 == 1 { 0.0 } else { next() })
+                .collect();
+            let mut plain = dense.clone();
+            eliminate_plain(&mut plain, m, s);
+            let limits = vec![0.0; s];
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                let mut wide = dense.clone();
+                // SAFETY: the CPU has AVX2 (checked above)
+                assert!(unsafe { eliminate_avx2(&mut wide, m, s, &limits) });
+                assert!(wide.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
+            assert!(eliminate_in(&mut dense, m, s, &limits));
+            assert!(
+                dense.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "m {m} s {s}"
+            );
+        }
+    }
+
     #[test]
     fn refuses_what_it_cannot_factor() {
         // a zero pivot: [[0, 1], [1, 0]] needs pivoting
