@@ -108,6 +108,11 @@ def _scale_case(
     rows = []
     ops = None
     for t in threads:
+        # the last thread count's operator goes before this one's builds: held
+        # beside them, every build needs memory this process never touched, whose
+        # first-touch page faults cost this VM 5-8x more system time (a 1e7
+        # build on two threads then ran at 6.3e5/s instead of 1.8e6/s)
+        ops = None
         build = functools.partial(
             _core.Operators, flat, 2, h, derivatives=False, threads=t, laplacian_form="msph"
         )
