@@ -26,6 +26,8 @@
 //! element-wise `a - l * b` (no fused multiply-add), so the AVX2 build of the
 //! elimination gives the bits of the portable one.
 
+use crate::sparse::dot_serial;
+
 /// Parts of at most this many particles are not dissected further.
 const LEAF: usize = 48;
 
@@ -146,7 +148,12 @@ impl Symbolic {
     /// Bytes the factors hold (their values) plus the largest front.
     pub fn bytes(&self) -> f64 {
         let kept: usize = self.fronts.iter().map(factor_len).sum();
-        let front = self.fronts.iter().map(|f| f.index.len().pow(2)).max().unwrap_or(0);
+        let front = self
+            .fronts
+            .iter()
+            .map(|f| f.index.len().pow(2))
+            .max()
+            .unwrap_or(0);
         (kept + front) as f64 * 8.0
     }
 
@@ -217,6 +224,20 @@ impl Dissection<'_> {
         self.fronts.len() - 1
     }
 
+    /// A new breadth-first search from `start` over the current subset.
+    fn levels_from(&mut self, start: u32) -> Vec<Vec<u32>> {
+        self.search += 1;
+        bfs(
+            start,
+            self.off,
+            self.adj,
+            &self.member,
+            self.stamp,
+            &mut self.seen,
+            self.search,
+        )
+    }
+
     /// Order `nodes` (sorted, not empty); the id of the front at their root.
     fn split(&mut self, nodes: Vec<u32>) -> usize {
         if nodes.len() <= LEAF {
@@ -236,16 +257,14 @@ impl Dissection<'_> {
         };
         // a pseudo-peripheral start: the far end of a breadth-first search,
         // repeated while the depth grows (George and Liu)
-        self.search += 1;
-        let mut levels = bfs(nodes[0], off, adj, &self.member, stamp, &mut self.seen, self.search);
+        let mut levels = self.levels_from(nodes[0]);
         for _ in 0..4 {
             let last = levels.last().expect("a search reaches its start");
             let far = *last
                 .iter()
                 .min_by_key(|&&v| (degree(v, &self.member), v))
                 .expect("a level is never empty");
-            self.search += 1;
-            let again = bfs(far, off, adj, &self.member, stamp, &mut self.seen, self.search);
+            let again = self.levels_from(far);
             if again.len() <= levels.len() {
                 break;
             }
@@ -265,9 +284,7 @@ impl Dissection<'_> {
                     break;
                 }
                 if self.seen[v as usize] < base || self.seen[v as usize] == u32::MAX {
-                    self.search += 1;
-                    let c = bfs(v, off, adj, &self.member, stamp, &mut self.seen, self.search);
-                    let c = c.concat();
+                    let c = self.levels_from(v).concat();
                     done += c.len();
                     comps.push(c);
                 }
@@ -480,7 +497,7 @@ impl SparseLu {
             for k in (0..fr.pivots()).rev() {
                 o -= m - k;
                 let row = &self.upper[o..o + m - k];
-                z[k] = (z[k] - dot4(&row[1..], &z[k + 1..])) / row[0];
+                z[k] = (z[k] - dot_serial(&row[1..], &z[k + 1..])) / row[0];
             }
             for (&q, &v) in fr.index[..fr.pivots()].iter().zip(&z) {
                 y[q as usize] = v;
@@ -500,23 +517,6 @@ impl SparseLu {
     pub fn symbolic(&self) -> &Symbolic {
         &self.sym
     }
-}
-
-/// The dot product of `a` and `b` (equal lengths) by four running sums of
-/// every fourth product, added at the end: a fixed order (the same bits on
-/// any CPU), which the compiler may keep in one vector register.
-#[inline]
-fn dot4(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..4 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + tail
 }
 
 /// Eliminate the first `s` pivots of the dense m x m front (row-major) in
@@ -660,7 +660,10 @@ mod tests {
             let band = (2 * side + 2) as f64;
             let ratio = sym.work() / (n as f64 * band * band);
             assert!(ratio < most && ratio < 0.6 * last, "side {side}: {ratio}");
-            assert!((sym.entries() as f64) < n as f64 * 2.0 * band, "side {side}: storage");
+            assert!(
+                (sym.entries() as f64) < n as f64 * 2.0 * band,
+                "side {side}: storage"
+            );
             last = ratio;
         }
     }
@@ -695,7 +698,15 @@ mod tests {
         };
         for (m, s) in [(1, 1), (5, 2), (40, 40), (70, 33), (100, 17), (64, 16)] {
             let mut dense: Vec<f64> = (0..m * m)
-                .map(|e| if e % (m + 1) == 0 { m as f64 + 1.0 } else if e % 5 == 1 { 0.0 } else { next() })
+                .map(|e| {
+                    if e % (m + 1) == 0 {
+                        m as f64 + 1.0
+                    } else if e % 5 == 1 {
+                        0.0
+                    } else {
+                        next()
+                    }
+                })
                 .collect();
             let mut plain = dense.clone();
             eliminate_plain(&mut plain, m, s);
@@ -705,11 +716,17 @@ mod tests {
                 let mut wide = dense.clone();
                 // SAFETY: the CPU has AVX2 (checked above)
                 assert!(unsafe { eliminate_avx2(&mut wide, m, s, &limits) });
-                assert!(wide.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+                assert!(wide
+                    .iter()
+                    .zip(&plain)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()));
             }
             assert!(eliminate_in(&mut dense, m, s, &limits));
             assert!(
-                dense.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()),
+                dense
+                    .iter()
+                    .zip(&plain)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
                 "m {m} s {s}"
             );
         }

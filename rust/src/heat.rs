@@ -20,9 +20,9 @@
 //! [`CoreError::Numerical`]. SI units: K, s, m, J/kg, W/(m K), J/mol.
 
 use crate::banded::{self, BandedLu};
-use crate::dissection::{self, SparseLu, Symbolic};
 use crate::cloud::broadcast;
 use crate::conduction::{Conduction, ConductionForm};
+use crate::dissection::{self, SparseLu, Symbolic};
 use crate::error::{CoreError, Result};
 use crate::operators::StencilOptions;
 use crate::rheology::GAS_CONSTANT;
@@ -1047,6 +1047,30 @@ mod tests {
         }
     }
 
+    /// A cloud past the band's size rule (64 x 64 particles: n b^2 ~ 7e7)
+    /// takes the sparse factor by itself, and its Crank-Nicolson steps
+    /// match BiCGStab's.
+    #[test]
+    fn mid_size_clouds_take_the_sparse_factor() {
+        let mut sparse = lattice_solver(64);
+        let mut iterative = sparse.clone();
+        iterative.sparse_max = 0;
+        for _ in 0..3 {
+            sparse.step_with(Integrator::CrankNicolson, 2e-3).unwrap();
+            iterative
+                .step_with(Integrator::CrankNicolson, 2e-3)
+                .unwrap();
+        }
+        assert!(matches!(sparse.direct, Some((_, Some(Factor::Sparse(_))))));
+        assert!(matches!(iterative.direct, Some((_, None))));
+        let diff = sparse
+            .t
+            .iter()
+            .zip(&iterative.t)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(diff <= 1e-10, "{diff:e}");
+    }
+
     /// A new c refactors on the kept pattern: the same solution as a factor
     /// made from scratch, bit for bit.
     #[test]
@@ -1057,7 +1081,9 @@ mod tests {
         s.factor_implicit(0.01);
         s.factor_implicit(0.02);
         fresh.factor_implicit(0.02);
-        let rhs: Vec<f64> = (0..s.t.len()).map(|i| 1.0 + (i as f64 * 0.3).sin()).collect();
+        let rhs: Vec<f64> = (0..s.t.len())
+            .map(|i| 1.0 + (i as f64 * 0.3).sin())
+            .collect();
         let (mut a, mut b) = (rhs.clone(), rhs);
         let (Some((_, Some(fa))), Some((_, Some(fb)))) = (&s.direct, &fresh.direct) else {
             panic!("both factored");

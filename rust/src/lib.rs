@@ -10,8 +10,8 @@
 
 pub mod banded;
 pub mod cloud;
-pub mod dissection;
 pub mod conduction;
+pub mod dissection;
 pub mod error;
 pub mod heat;
 pub mod kernel;
