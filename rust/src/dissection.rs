@@ -31,6 +31,9 @@ use crate::sparse::dot_serial;
 /// Parts of at most this many particles are not dissected further.
 const LEAF: usize = 48;
 
+/// Splits deeper than this leave the part whole (see [`Dissection::split`]).
+const MAX_DEPTH: usize = 96;
+
 /// Largest factorisation work (multiply-adds, ~1 s here) and storage
 /// (bytes) worth a sparse factor; beyond them the caller iterates.
 const MAX_WORK: f64 = 3e9;
@@ -89,7 +92,7 @@ impl Symbolic {
             fronts: Vec::new(),
         };
         if n > 0 {
-            d.split((0..n as u32).collect());
+            d.split((0..n as u32).collect(), 0);
         }
         let (order, mut fronts) = (d.order, d.fronts);
         let mut inv = vec![0u32; n];
@@ -238,9 +241,14 @@ impl Dissection<'_> {
         )
     }
 
-    /// Order `nodes` (sorted, not empty); the id of the front at their root.
-    fn split(&mut self, nodes: Vec<u32>) -> usize {
-        if nodes.len() <= LEAF {
+    /// Order `nodes` (sorted, not empty), `depth` splits below the whole
+    /// graph; the id of the front at their root. Each part of a split holds
+    /// at most half its nodes, so a stencil graph stays ~log2(n) deep; a
+    /// graph that does not (one breadth-first level holding most nodes) is
+    /// left whole at [`MAX_DEPTH`], one dense front that the size rule then
+    /// weighs, rather than recursing until the stack runs out.
+    fn split(&mut self, nodes: Vec<u32>, depth: usize) -> usize {
+        if nodes.len() <= LEAF || depth >= MAX_DEPTH {
             return self.place(&nodes, Vec::new());
         }
         self.stamp += 1;
@@ -293,7 +301,7 @@ impl Dissection<'_> {
                 .into_iter()
                 .map(|mut c| {
                     c.sort_unstable();
-                    self.split(c)
+                    self.split(c, depth + 1)
                 })
                 .collect();
             return self.place(&[], children);
@@ -317,8 +325,8 @@ impl Dissection<'_> {
         a.sort_unstable();
         b.sort_unstable();
         let sep = levels.swap_remove(m);
-        let ca = self.split(a);
-        let cb = self.split(b);
+        let ca = self.split(a, depth + 1);
+        let cb = self.split(b, depth + 1);
         self.place(&sep, vec![ca, cb])
     }
 }
@@ -730,6 +738,28 @@ mod tests {
                 "m {m} s {s}"
             );
         }
+    }
+
+    /// A part at the depth limit is one front, and the factor is still exact.
+    #[test]
+    fn the_depth_limit_leaves_a_part_whole() {
+        let a = lattice(20, 1, 21);
+        let n = a.len();
+        let (off, adj) = symmetrise(n, &|i: usize| a[i].iter().map(|&(j, _)| j));
+        let mut d = Dissection {
+            off: &off,
+            adj: &adj,
+            member: vec![u32::MAX; n],
+            seen: vec![u32::MAX; n],
+            stamp: 0,
+            search: 0,
+            order: Vec::new(),
+            fronts: Vec::new(),
+        };
+        d.split((0..n as u32).collect(), MAX_DEPTH - 1);
+        // one split (two parts left whole, one separator), not a deep tree
+        assert_eq!(d.fronts.len(), 3);
+        assert_eq!(d.order.len(), n);
     }
 
     #[test]
