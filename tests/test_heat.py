@@ -303,3 +303,27 @@ def test_a_fixed_particle_needs_no_stencil():
     with pytest.raises(shsph.IllConditionedError) as err:
         free.solver()
     assert err.value.particle == n - 1
+
+
+def test_implicit_steps_name_their_linear_solver_and_agree():
+    """A small cloud's Crank-Nicolson steps use the banded LU, a 64 x 64 one
+    the sparse (nested-dissection) LU; the same physics either way: the
+    sin-sin decay's error at the larger size is below the smaller one's."""
+    results = {}
+    for side in (20, 64):
+        dx = 1.0 / side
+        pts = lattice(0.0, 1.0, 0.0, 1.0, dx)
+        x, y = pts[:, 0], pts[:, 1]
+        edge = 0.5 * dx
+        fixed = (x < edge) | (x > 1 - edge) | (y < edge) | (y > 1 - edge)
+        shape = np.where(fixed, 0.0, np.sin(np.pi * x) * np.sin(np.pi * y))
+        solver = HeatProblem(pts, 1.2 * dx, 1.0, 1.0, 1.0, 1.0 + shape, fixed=fixed).solver()
+        assert solver.implicit_solver() is None
+        solver.advance(1, 1e-4)  # forward Euler: no implicit solve
+        assert solver.implicit_solver() is None
+        solver.advance(8, 0.05 / 8, "crank_nicolson")
+        exact = 1.0 + shape * math.exp(-2 * math.pi**2 * (0.05 + 1e-4))
+        results[side] = (solver.implicit_solver(), float(np.abs(solver.temperature() - exact).max()))
+    assert results[20][0] == "banded_lu"
+    assert results[64][0] == "sparse_lu"
+    assert results[64][1] < 0.5 * results[20][1] < 5e-3

@@ -682,6 +682,17 @@ impl HeatSolver {
         self.direct = Some((c, lu));
     }
 
+    /// How the last implicit step solved `I - c A` (see
+    /// [`Self::factor_implicit`]): "banded_lu", "sparse_lu" or "bicgstab";
+    /// None before any implicit step.
+    pub fn implicit_solver(&self) -> Option<&'static str> {
+        self.direct.as_ref().map(|(_, f)| match f {
+            Some(Factor::Banded(_)) => "banded_lu",
+            Some(Factor::Sparse(_)) => "sparse_lu",
+            None => "bicgstab",
+        })
+    }
+
     /// (I - c A) x = rhs on free rows, x = rhs on fixed rows, A = C / (rho c_p),
     /// by Jacobi-preconditioned BiCGStab to a relative residual of 1e-12.
     /// The mat-vecs and vector updates run in parallel (for more than

@@ -277,4 +277,10 @@ impl HeatSolver {
     fn gershgorin_dt(&self, py: Python<'_>) -> PyResult<f64> {
         Ok(lock(py, &self.inner, || poisoned(py))?.gershgorin_dt())
     }
+
+    /// How the last implicit step solved `I - c A`: "banded_lu",
+    /// "sparse_lu" or "bicgstab"; None before any implicit step.
+    fn implicit_solver(&self, py: Python<'_>) -> PyResult<Option<&'static str>> {
+        Ok(lock(py, &self.inner, || poisoned(py))?.implicit_solver())
+    }
 }
