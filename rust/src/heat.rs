@@ -31,8 +31,8 @@ use crate::spectrum::{self, Spectrum};
 mod explicit;
 
 /// Largest cloud a sparse factor of the implicit system is tried on: its
-/// ordering and pattern cost ~0.15 s at 26k particles and grow as n log n,
-/// its factorisation as n^1.5 (see [`dissection`]).
+/// ordering and pattern cost ~0.05 s at 26k particles and grow as n log n,
+/// its factorisation (~0.4 s there) as n^1.5 (see [`dissection`]).
 pub const SPARSE_MAX: usize = 150_000;
 
 /// A factor of the implicit steps' `I - c A`, reused while c stays.
@@ -652,13 +652,13 @@ impl HeatSolver {
             std::iter::once((i, 1.0)).chain(entries)
         };
         let previous = self.direct.take();
-        let banded = || {
-            banded::worth_factoring(n, bw, bw)
-                .then(|| BandedLu::factor(n, bw, bw, row))
-                .flatten()
-                .map(Factor::Banded)
-        };
-        let sparse = || {
+        // the band where it is small (its contiguous elimination is quicker
+        // than ordering the cloud up to its size limit), else the sparse factor
+        let lu = if !dominant {
+            None
+        } else if banded::worth_factoring(n, bw, bw) {
+            BandedLu::factor(n, bw, bw, row).map(Factor::Banded)
+        } else if n <= self.sparse_max {
             let sym = match previous {
                 Some((_, Some(Factor::Sparse(lu)))) => lu.into_symbolic(),
                 _ => Symbolic::new(n, |i| row(i).map(|(j, _)| j)),
@@ -667,15 +667,6 @@ impl HeatSolver {
                 .then(|| SparseLu::factor(sym, row))
                 .flatten()
                 .map(Factor::Sparse)
-        };
-        // the band where it is small (its contiguous elimination is quicker
-        // than ordering the cloud up to its size limit), else the sparse factor
-        let lu = if !dominant {
-            None
-        } else if banded::worth_factoring(n, bw, bw) {
-            banded()
-        } else if n <= self.sparse_max {
-            sparse()
         } else {
             None
         };
@@ -893,6 +884,13 @@ mod tests {
 
     /// A side x side lattice on the unit square, rim held fixed, density
     /// varying across it (so c / (rho c_p) differs from row to row).
+    /// The largest |a_i - b_i|.
+    fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+        a.iter()
+            .zip(b)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+    }
+
     fn lattice_solver(side: usize) -> HeatSolver {
         let dx = 1.0 / (side - 1) as f64;
         let mut points = Vec::new();
@@ -1005,15 +1003,9 @@ mod tests {
             let mut by_sparse = rhs.clone();
             sparse.solve(&mut by_sparse);
             let scale = direct.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-            let diff = direct
-                .iter()
-                .zip(&iterative)
-                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let diff = max_diff(&direct, &iterative);
             assert!(diff <= 1e-10 * scale, "c = {c}: {diff:e}");
-            let diff = direct
-                .iter()
-                .zip(&by_sparse)
-                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let diff = max_diff(&direct, &by_sparse);
             assert!(diff <= 1e-12 * scale, "c = {c}: sparse {diff:e}");
             // fixed rows are x = rhs exactly
             assert!((0..n).filter(|&i| s.fixed[i]).all(|i| direct[i] == rhs[i]));
@@ -1049,11 +1041,7 @@ mod tests {
         assert!(matches!(sparse.direct, Some((_, Some(Factor::Sparse(_))))));
         assert!(matches!(iterative.direct, Some((_, None))));
         for other in [&sparse, &iterative] {
-            let diff = direct
-                .t
-                .iter()
-                .zip(&other.t)
-                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let diff = max_diff(&direct.t, &other.t);
             assert!(diff <= 1e-10, "{diff:e}");
         }
     }
@@ -1074,11 +1062,7 @@ mod tests {
         }
         assert!(matches!(sparse.direct, Some((_, Some(Factor::Sparse(_))))));
         assert!(matches!(iterative.direct, Some((_, None))));
-        let diff = sparse
-            .t
-            .iter()
-            .zip(&iterative.t)
-            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        let diff = max_diff(&sparse.t, &iterative.t);
         assert!(diff <= 1e-10, "{diff:e}");
     }
 
