@@ -150,7 +150,7 @@ impl Symbolic {
 
     /// Bytes the factors hold (their values) plus the largest front.
     pub fn bytes(&self) -> f64 {
-        let kept: usize = self.fronts.iter().map(factor_len).sum();
+        let kept = self.entries();
         let front = self
             .fronts
             .iter()
