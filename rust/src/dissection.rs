@@ -26,6 +26,8 @@
 //! element-wise `a - l * b` (no fused multiply-add), so the AVX2 build of the
 //! elimination gives the bits of the portable one.
 
+use std::sync::Arc;
+
 use crate::sparse::dot_serial;
 
 /// Parts of at most this many particles are not dissected further.
@@ -75,7 +77,8 @@ pub struct Symbolic {
 
 impl Symbolic {
     /// The order and fronts of the n x n matrix whose row i has the columns
-    /// `cols(i)` (any order, repeats allowed, every column < n).
+    /// `cols(i)` (any order, repeats allowed; columns >= n are left out, and
+    /// a factor with entries there is refused). Positions are u32: n < 2^32.
     pub fn new<I>(n: usize, cols: impl Fn(usize) -> I) -> Self
     where
         I: Iterator<Item = usize>,
@@ -148,16 +151,18 @@ impl Symbolic {
             .sum()
     }
 
-    /// Bytes the factors hold (their values) plus the largest front.
+    /// Bytes the factorisation holds at its peak: the factors' values, the
+    /// front being eliminated and the children's updates waiting on the
+    /// stack (the original entries, ~16 bytes each, besides).
     pub fn bytes(&self) -> f64 {
-        let kept = self.entries();
-        let front = self
-            .fronts
-            .iter()
-            .map(|f| f.index.len().pow(2))
-            .max()
-            .unwrap_or(0);
-        (kept + front) as f64 * 8.0
+        let (mut waiting, mut peak) = (Vec::new(), 0usize);
+        for f in &self.fronts {
+            let m = f.index.len();
+            peak = peak.max(waiting.iter().sum::<usize>() + m * m);
+            waiting.truncate(waiting.len() - f.children.len());
+            waiting.push((m - f.pivots()).pow(2));
+        }
+        (self.entries() + peak) as f64 * 8.0
     }
 
     /// Values the factors hold (L and U, the diagonal once).
@@ -173,6 +178,12 @@ fn factor_len(f: &Front) -> usize {
     (0..s).map(|k| 2 * (m - k) - 1).sum()
 }
 
+/// Values of a front's L columns (below the diagonal).
+fn lower_len(f: &Front) -> usize {
+    let (m, s) = (f.index.len(), f.pivots());
+    (0..s).map(|k| m - k - 1).sum()
+}
+
 /// The pattern of A + A^T without the diagonal, CSR, each row ascending.
 fn symmetrise<I>(n: usize, cols: &impl Fn(usize) -> I) -> (Vec<usize>, Vec<u32>)
 where
@@ -180,7 +191,8 @@ where
 {
     let mut pairs: Vec<(u32, u32)> = Vec::new();
     for i in 0..n {
-        for j in cols(i) {
+        // a column out of range has no place: `SparseLu::factor` refuses it
+        for j in cols(i).filter(|&j| j < n) {
             if j != i {
                 pairs.push((i as u32, j as u32));
                 pairs.push((j as u32, i as u32));
@@ -242,11 +254,12 @@ impl Dissection<'_> {
     }
 
     /// Order `nodes` (sorted, not empty), `depth` splits below the whole
-    /// graph; the id of the front at their root. Each part of a split holds
-    /// at most half its nodes, so a stencil graph stays ~log2(n) deep; a
-    /// graph that does not (one breadth-first level holding most nodes) is
-    /// left whole at [`MAX_DEPTH`], one dense front that the size rule then
-    /// weighs, rather than recursing until the stack runs out.
+    /// graph; the id of the front at their root. On stencil graphs each
+    /// split about halves the part, so the tree stays ~log2(n) deep; where
+    /// the last breadth-first level holds most of the nodes (it then becomes
+    /// one part whole), the part is left whole at [`MAX_DEPTH`], one dense
+    /// front that the size rule then weighs, rather than recursing until the
+    /// stack runs out.
     fn split(&mut self, nodes: Vec<u32>, depth: usize) -> usize {
         if nodes.len() <= LEAF || depth >= MAX_DEPTH {
             return self.place(&nodes, Vec::new());
@@ -369,7 +382,7 @@ fn bfs(
 /// columns below the diagonal, each contiguous.
 #[derive(Debug, Clone)]
 pub struct SparseLu {
-    sym: Symbolic,
+    sym: Arc<Symbolic>,
     /// per front, offset of its values in `upper` and `lower`
     at: Vec<(usize, usize)>,
     upper: Vec<f64>,
@@ -378,11 +391,11 @@ pub struct SparseLu {
 
 impl SparseLu {
     /// Factor the matrix whose row i has the entries `row(i)` (column, value;
-    /// repeated columns add), whose pattern `sym` was made from. `None` on a
-    /// pivot that is not finite or is below 1e-14 of its row's largest
-    /// original entry, or on an entry outside the pattern (the caller falls
-    /// back to an iterative solve).
-    pub fn factor<I>(sym: Symbolic, row: impl Fn(usize) -> I) -> Option<Self>
+    /// repeated columns add), whose pattern `sym` was made from. `None` on an
+    /// entry that is not finite, a pivot that is not finite or is below 1e-14
+    /// of its row's largest original entry, or an entry outside the pattern
+    /// (the caller falls back to an iterative solve).
+    pub fn factor<I>(sym: Arc<Symbolic>, row: impl Fn(usize) -> I) -> Option<Self>
     where
         I: Iterator<Item = (usize, f64)>,
     {
@@ -398,6 +411,9 @@ impl SparseLu {
         for p in 0..n {
             for (j, v) in row(sym.order[p] as usize) {
                 let q = *sym.inv.get(j)? as usize;
+                if !v.is_finite() {
+                    return None; // (a NaN that meets only zero multipliers would pass the pivots)
+                }
                 row_max[p] = row_max[p].max(v.abs());
                 count[owner[p.min(q)] as usize + 1] += 1;
                 entries.push((p as u32, q as u32, v));
@@ -413,8 +429,9 @@ impl SparseLu {
             bucket[fill[f]] = e;
             fill[f] += 1;
         }
-        let total: usize = sym.fronts.iter().map(factor_len).sum();
-        let (mut upper, mut lower) = (Vec::with_capacity(total), Vec::with_capacity(total));
+        let lower_len: usize = sym.fronts.iter().map(lower_len).sum();
+        let mut upper = Vec::with_capacity(sym.entries() - lower_len);
+        let mut lower = Vec::with_capacity(lower_len);
         let mut at = Vec::with_capacity(sym.fronts.len());
         let mut local = vec![u32::MAX; n];
         let mut updates: Vec<Vec<f64>> = Vec::new();
@@ -516,11 +533,6 @@ impl SparseLu {
         }
     }
 
-    /// The pattern, for a factor of another matrix with the same one.
-    pub fn into_symbolic(self) -> Symbolic {
-        self.sym
-    }
-
     /// The pattern it was factored on.
     pub fn symbolic(&self) -> &Symbolic {
         &self.sym
@@ -610,7 +622,7 @@ mod tests {
 
     fn check(a: &[Vec<(usize, f64)>]) -> (SparseLu, f64) {
         let n = a.len();
-        let sym = Symbolic::new(n, |i| a[i].iter().map(|&(j, _)| j));
+        let sym = Arc::new(Symbolic::new(n, |i| a[i].iter().map(|&(j, _)| j)));
         let lu = SparseLu::factor(sym, |i| a[i].iter().copied()).expect("dominant: factors");
         let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin() + 2.0).collect();
         let mut b: Vec<f64> = a
@@ -664,7 +676,7 @@ mod tests {
         for (side, most) in [(40usize, 0.7), (80, 0.4)] {
             let a = lattice(side, 2, 11);
             let n = a.len();
-            let sym = Symbolic::new(n, |i| a[i].iter().map(|&(j, _)| j));
+            let sym = Arc::new(Symbolic::new(n, |i| a[i].iter().map(|&(j, _)| j)));
             let band = (2 * side + 2) as f64;
             let ratio = sym.work() / (n as f64 * band * band);
             assert!(ratio < most && ratio < 0.6 * last, "side {side}: {ratio}");
@@ -766,13 +778,23 @@ mod tests {
     fn refuses_what_it_cannot_factor() {
         // a zero pivot: [[0, 1], [1, 0]] needs pivoting
         let rows = |i: usize| [(1 - i, 1.0)].into_iter();
-        let sym = Symbolic::new(2, |i| rows(i).map(|(j, _)| j));
+        let sym = Arc::new(Symbolic::new(2, |i| rows(i).map(|(j, _)| j)));
         assert!(SparseLu::factor(sym.clone(), rows).is_none());
         assert!(SparseLu::factor(sym, |i| [(i, f64::NAN), (1 - i, 0.1)].into_iter()).is_none());
+        // a NaN off the diagonal whose multiplier is zero (no pivot would see it)
+        let nan = |i: usize| match i {
+            0 => vec![(0, 1.0), (1, f64::NAN)],
+            _ => vec![(1, 1.0)],
+        };
+        let sym = Arc::new(Symbolic::new(2, |i| nan(i).into_iter().map(|(j, _)| j)));
+        assert!(SparseLu::factor(sym, |i| nan(i).into_iter()).is_none());
+        // a column out of range: left out of the pattern, refused by the factor
+        let sym = Arc::new(Symbolic::new(2, |i| [i, 7].into_iter()));
+        assert!(SparseLu::factor(sym, |i| [(i, 1.0), (7, 0.5)].into_iter()).is_none());
         // an entry no front holds: the pattern's lattice, one corner joined
         // to the opposite one
         let a = lattice(20, 1, 3);
-        let sym = Symbolic::new(a.len(), |i| a[i].iter().map(|&(j, _)| j));
+        let sym = Arc::new(Symbolic::new(a.len(), |i| a[i].iter().map(|&(j, _)| j)));
         let far = |i: usize| {
             let extra = (i == 0).then_some((399, 0.01));
             a[i].iter().copied().chain(extra)
@@ -780,7 +802,7 @@ mod tests {
         assert!(SparseLu::factor(sym.clone(), far).is_none());
         // (within one front any entry has its place: a small dense system)
         assert!(SparseLu::factor(sym, |i| a[i].iter().copied()).is_some());
-        let sym = Symbolic::new(3, |i| [i].into_iter());
+        let sym = Arc::new(Symbolic::new(3, |i| [i].into_iter()));
         let (lu, x) = (
             SparseLu::factor(sym, |i| [(i, 2.0), ((i + 1) % 3, 0.5)].into_iter()).unwrap(),
             [1.0, -2.0, 3.0],

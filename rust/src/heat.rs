@@ -27,13 +27,28 @@ use crate::error::{CoreError, Result};
 use crate::operators::StencilOptions;
 use crate::rheology::GAS_CONSTANT;
 use crate::spectrum::{self, Spectrum};
+use std::sync::Arc;
 
 mod explicit;
 
 /// Largest cloud a sparse factor of the implicit system is tried on: its
 /// ordering and pattern cost ~0.05 s at 26k particles and grow as n log n,
-/// its factorisation (~0.4 s there) as n^1.5 (see [`dissection`]).
-pub const SPARSE_MAX: usize = 150_000;
+/// its factorisation (~0.4 s there) as n^1.5 (see [`dissection`]), so the
+/// work limit refuses 2D clouds of 21-neighbour stencils from ~55-68k
+/// particles on (3D ones from a few thousand): above this, the ordering
+/// would only be worked out to be refused.
+pub const SPARSE_MAX: usize = 70_000;
+
+/// The sparse factor's pattern, worked out once per solver: it depends on
+/// the stencils alone, not on the step length.
+#[derive(Debug, Clone)]
+enum Pattern {
+    /// not needed yet
+    Unknown,
+    /// too costly ([`dissection::worth_factoring`]): the steps iterate
+    Refused,
+    Ready(Arc<Symbolic>),
+}
 
 /// A factor of the implicit steps' `I - c A`, reused while c stays.
 #[derive(Debug, Clone)]
@@ -133,6 +148,8 @@ pub struct HeatSolver {
     direct: Option<(f64, Option<Factor>)>,
     /// the most particles a sparse (nested-dissection) factor is tried on
     sparse_max: usize,
+    /// its pattern, once worked out
+    pattern: Pattern,
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
@@ -367,6 +384,7 @@ impl HeatSolver {
             order: None,
             direct: None,
             sparse_max: SPARSE_MAX,
+            pattern: Pattern::Unknown,
             t_next: Vec::new(),
             halo: Vec::new(),
             stages: Default::default(),
@@ -629,7 +647,7 @@ impl HeatSolver {
     /// particles where [`dissection::worth_factoring`] accepts its fill.
     /// Fixed rules of the pattern alone (a run's path, and its bits, do not
     /// depend on how its steps are split into calls). Kept until c changes;
-    /// the sparse pattern is kept for the next c.
+    /// the sparse pattern (or its refusal) is kept for every c.
     fn factor_implicit(&mut self, c: f64) {
         if matches!(self.direct, Some((k, _)) if k == c) {
             return;
@@ -651,7 +669,7 @@ impl HeatSolver {
                 .map(move |k| (idx[k] as usize, -s * w[k]));
             std::iter::once((i, 1.0)).chain(entries)
         };
-        let previous = self.direct.take();
+        let mut pattern = std::mem::replace(&mut self.pattern, Pattern::Unknown);
         // the band where it is small (its contiguous elimination is quicker
         // than ordering the cloud up to its size limit), else the sparse factor
         let lu = if !dominant {
@@ -659,17 +677,22 @@ impl HeatSolver {
         } else if banded::worth_factoring(n, bw, bw) {
             BandedLu::factor(n, bw, bw, row).map(Factor::Banded)
         } else if n <= self.sparse_max {
-            let sym = match previous {
-                Some((_, Some(Factor::Sparse(lu)))) => lu.into_symbolic(),
-                _ => Symbolic::new(n, |i| row(i).map(|(j, _)| j)),
-            };
-            dissection::worth_factoring(&sym)
-                .then(|| SparseLu::factor(sym, row))
-                .flatten()
-                .map(Factor::Sparse)
+            if matches!(pattern, Pattern::Unknown) {
+                let sym = Symbolic::new(n, |i| row(i).map(|(j, _)| j));
+                pattern = if dissection::worth_factoring(&sym) {
+                    Pattern::Ready(Arc::new(sym))
+                } else {
+                    Pattern::Refused
+                };
+            }
+            match &pattern {
+                Pattern::Ready(sym) => SparseLu::factor(Arc::clone(sym), row).map(Factor::Sparse),
+                _ => None,
+            }
         } else {
             None
         };
+        self.pattern = pattern;
         self.direct = Some((c, lu));
     }
 
@@ -882,8 +905,6 @@ impl Integrator {
 mod tests {
     use super::*;
 
-    /// A side x side lattice on the unit square, rim held fixed, density
-    /// varying across it (so c / (rho c_p) differs from row to row).
     /// The largest |a_i - b_i|.
     fn max_diff(a: &[f64], b: &[f64]) -> f64 {
         a.iter()
@@ -891,6 +912,8 @@ mod tests {
             .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
     }
 
+    /// A side x side lattice on the unit square, rim held fixed, density
+    /// varying across it (so c / (rho c_p) differs from row to row).
     fn lattice_solver(side: usize) -> HeatSolver {
         let dx = 1.0 / (side - 1) as f64;
         let mut points = Vec::new();
@@ -1064,6 +1087,20 @@ mod tests {
         assert!(matches!(iterative.direct, Some((_, None))));
         let diff = max_diff(&sparse.t, &iterative.t);
         assert!(diff <= 1e-10, "{diff:e}");
+    }
+
+    /// A refused pattern is not worked out again for a new step length: the
+    /// steps iterate at once (the refusal is a rule of the stencils alone).
+    #[test]
+    fn a_refused_pattern_is_remembered() {
+        let mut s = lattice_solver(15);
+        s.bandwidth = usize::MAX / 4;
+        s.factor_implicit(0.01);
+        assert!(matches!(s.pattern, Pattern::Ready(_)));
+        s.pattern = Pattern::Refused; // as the work or storage limit would set it
+        s.factor_implicit(0.02);
+        assert_eq!(s.implicit_solver(), Some("bicgstab"));
+        assert!(matches!(s.pattern, Pattern::Refused));
     }
 
     /// A new c refactors on the kept pattern: the same solution as a factor
