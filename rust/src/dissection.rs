@@ -84,16 +84,7 @@ impl Symbolic {
         I: Iterator<Item = usize>,
     {
         let (off, adj) = symmetrise(n, &cols);
-        let mut d = Dissection {
-            off: &off,
-            adj: &adj,
-            member: vec![u32::MAX; n],
-            seen: vec![u32::MAX; n],
-            stamp: 0,
-            search: 0,
-            order: Vec::with_capacity(n),
-            fronts: Vec::new(),
-        };
+        let mut d = Dissection::new(&off, &adj);
         if n > 0 {
             d.split((0..n as u32).collect(), 0);
         }
@@ -225,7 +216,22 @@ struct Dissection<'a> {
     fronts: Vec<Front>,
 }
 
-impl Dissection<'_> {
+impl<'a> Dissection<'a> {
+    /// Nothing placed yet, over the graph `off`/`adj` (CSR).
+    fn new(off: &'a [usize], adj: &'a [u32]) -> Self {
+        let n = off.len() - 1;
+        Dissection {
+            off,
+            adj,
+            member: vec![u32::MAX; n],
+            seen: vec![u32::MAX; n],
+            stamp: 0,
+            search: 0,
+            order: Vec::with_capacity(n),
+            fronts: Vec::new(),
+        }
+    }
+
     /// Place `nodes` (sorted) as one front with `children`; its id.
     fn place(&mut self, nodes: &[u32], children: Vec<usize>) -> usize {
         let start = self.order.len();
@@ -758,16 +764,7 @@ mod tests {
         let a = lattice(20, 1, 21);
         let n = a.len();
         let (off, adj) = symmetrise(n, &|i: usize| a[i].iter().map(|&(j, _)| j));
-        let mut d = Dissection {
-            off: &off,
-            adj: &adj,
-            member: vec![u32::MAX; n],
-            seen: vec![u32::MAX; n],
-            stamp: 0,
-            search: 0,
-            order: Vec::new(),
-            fronts: Vec::new(),
-        };
+        let mut d = Dissection::new(&off, &adj);
         d.split((0..n as u32).collect(), MAX_DEPTH - 1);
         // one split (two parts left whole, one separator), not a deep tree
         assert_eq!(d.fronts.len(), 3);
