@@ -50,6 +50,19 @@ enum Pattern {
     Ready(Arc<Symbolic>),
 }
 
+/// A step length must be finite and positive (a negative one would also
+/// pass the implicit factor's dominance check trivially).
+fn check_dt(dt: f64) -> Result<()> {
+    if dt.is_finite() && dt > 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::input(
+            "dt",
+            format!("value is {dt}; must be > 0"),
+        ))
+    }
+}
+
 /// A factor of the implicit steps' `I - c A`, reused while c stays.
 #[derive(Debug, Clone)]
 enum Factor {
@@ -531,8 +544,10 @@ impl HeatSolver {
         }
     }
 
-    /// One step of `dt` seconds with the given integrator.
+    /// One step of `dt` seconds with the given integrator (`dt` finite and
+    /// positive, else an input error on "dt" and nothing changes).
     pub fn step_with(&mut self, integrator: Integrator, dt: f64) -> Result<()> {
+        check_dt(dt)?;
         if integrator == Integrator::ForwardEuler {
             return self.fused_step(dt);
         }
@@ -1087,6 +1102,33 @@ mod tests {
         assert!(matches!(iterative.direct, Some((_, None))));
         let diff = max_diff(&sparse.t, &iterative.t);
         assert!(diff <= 1e-10, "{diff:e}");
+    }
+
+    /// A step length that is not finite and positive is an input error on
+    /// "dt", whatever the integrator and path, and changes nothing.
+    #[test]
+    fn bad_step_lengths_are_input_errors() {
+        let mut s = lattice_solver(9);
+        let before = s.t.clone();
+        for dt in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+            for integ in [
+                Integrator::ForwardEuler,
+                Integrator::SspRk3,
+                Integrator::BackwardEuler,
+                Integrator::CrankNicolson,
+            ] {
+                for result in [s.step_with(integ, dt), s.advance(integ, dt, 3)] {
+                    assert!(
+                        matches!(&result, Err(CoreError::Input { field, .. }) if field == "dt"),
+                        "{integ:?} dt = {dt}: {result:?}"
+                    );
+                }
+            }
+        }
+        assert_eq!(
+            (s.steps, s.t == before, s.direct.is_none()),
+            (0, true, true)
+        );
     }
 
     /// A refused pattern is not worked out again for a new step length: the

@@ -277,6 +277,7 @@ impl HeatSolver {
     /// fused path (up to [`PASS`] steps per pass where the scene allows it); the other
     /// integrators step one at a time through [`HeatSolver::step_with`].
     pub fn advance(&mut self, integrator: Integrator, dt: f64, steps: u64) -> Result<()> {
+        super::check_dt(dt)?;
         if integrator != Integrator::ForwardEuler {
             for _ in 0..steps {
                 self.step_with(integrator, dt)?;
