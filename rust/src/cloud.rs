@@ -226,9 +226,9 @@ pub fn broadcast(field: &str, v: &[f64], n: usize, strict: bool) -> Result<Vec<f
             ),
         ));
     }
-    let out = collect_indexed(n, |i| if v.len() == 1 { v[0] } else { v[i] });
+    // the values given are checked (one broadcast value once), then copied
     let bad = |x: f64| !(x.is_finite() && if strict { x > 0.0 } else { x >= 0.0 });
-    if let Some(i) = first_index(&out, bad) {
+    if let Some(i) = first_index(v, bad) {
         let name = if v.len() == 1 {
             field.to_string()
         } else {
@@ -237,10 +237,13 @@ pub fn broadcast(field: &str, v: &[f64], n: usize, strict: bool) -> Result<Vec<f
         let rule = if strict { "positive" } else { "non-negative" };
         return Err(CoreError::input(
             name,
-            format!("value is {}; it must be {rule} and finite", out[i]),
+            format!("value is {}; it must be {rule} and finite", v[i]),
         ));
     }
-    Ok(out)
+    Ok(collect_indexed(
+        n,
+        |i| if v.len() == 1 { v[0] } else { v[i] },
+    ))
 }
 
 /// Validate a finite per-particle field of length n.

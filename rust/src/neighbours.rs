@@ -228,26 +228,18 @@ impl<const D: usize> Grid<D> {
             radius.par_iter().cloned().reduce(|| 0.0, f64::max)
         };
         let empty = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
-        let widen = |(mut lo, mut hi): ([f64; D], [f64; D]), p: &[f64; D]| {
+        // the bounding box of two boxes (a point is the box from it to itself)
+        let merge = |(mut lo, mut hi): ([f64; D], [f64; D]), (blo, bhi): ([f64; D], [f64; D])| {
             for k in 0..D {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
+                lo[k] = lo[k].min(blo[k]);
+                hi[k] = hi[k].max(bhi[k]);
             }
             (lo, hi)
         };
         let (lo, hi) = if n < PARALLEL_MIN {
-            points.iter().fold(empty, widen)
+            points.iter().map(|p| (*p, *p)).fold(empty, merge)
         } else {
-            points.par_iter().fold(|| empty, widen).reduce(
-                || empty,
-                |(mut lo, mut hi), (blo, bhi)| {
-                    for k in 0..D {
-                        lo[k] = lo[k].min(blo[k]);
-                        hi[k] = hi[k].max(bhi[k]);
-                    }
-                    (lo, hi)
-                },
-            )
+            points.par_iter().map(|p| (*p, *p)).reduce(|| empty, merge)
         };
         let mut dims = [1usize; D];
         let mut ncells = 1.0f64;
