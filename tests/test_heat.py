@@ -327,3 +327,41 @@ def test_implicit_steps_name_their_linear_solver_and_agree():
     assert results[20][0] == "banded_lu"
     assert results[64][0] == "sparse_lu"
     assert results[64][1] < 0.5 * results[20][1] < 5e-3
+
+
+def test_the_quartic_laplacian_is_fourth_order_on_the_bessel_case():
+    """The quartic form with Crank-Nicolson at dt = 0.5 dx^2 on the Bessel
+    case (axisymmetric, the axis included): observed order >= 3.5 over 8-16
+    cells, 1e-4 reached by 10 cells (the default form needs ~50 for its
+    spatial error, see the next assertion), on the banded factor."""
+    from shsph import validation
+
+    quartic = validation.bessel((8, 10, 12, 16), laplacian="quartic")
+    assert validation.observed_order(quartic) > 3.5
+    errs = quartic["error_l2"].to_list()
+    assert errs[1] < 1e-4 and errs[-1] < 1e-5
+    # the default Laplacian's error at 16 cells at the same small step: 100x larger
+    default = validation.bessel((16,), dt=0.5 / 16**2)
+    assert default["error_l2"][0] > 100 * errs[-1]
+    dx = 1.0 / 10
+    pts = lattice(0.0, 1.0, 0.0, 1.0, dx)
+    fixed = (pts[:, 0] > 1 - dx / 2) | (pts[:, 1] < dx / 2) | (pts[:, 1] > 1 - dx / 2)
+    solver = HeatProblem(
+        pts, 1.6 * dx, 1.0, 1.0, 1.0, 1.0, fixed=fixed, geometry="axisymmetric", laplacian="quartic"
+    ).solver()
+    solver.advance(2, 0.005, "crank_nicolson")
+    assert solver.implicit_solver() == "banded_lu"
+    assert solver.stability()["max_real_eigenvalue"] < 0
+
+
+def test_the_quartic_laplacian_at_too_small_h_falls_back_to_the_default_rows():
+    """At h = 1.2 dx the quartic fits are refused (too few neighbours in
+    general position): every row is the default's, the same bits."""
+    dx = 1.0 / 12
+    pts = lattice(0.0, 1.0, 0.0, 1.0, dx)
+    values = np.sin(pts[:, 0]) * np.cos(pts[:, 1])
+    quartic = shsph.Operators(pts, 1.2 * dx, laplacian="quartic").laplacian(values)
+    default = shsph.Operators(pts, 1.2 * dx).laplacian(values)
+    assert np.array_equal(quartic, default)
+    wide = shsph.Operators(pts, 1.6 * dx, laplacian="quartic").laplacian(values)
+    assert not np.array_equal(wide, shsph.Operators(pts, 1.6 * dx).laplacian(values))

@@ -73,11 +73,12 @@ def test_shuffled_cloud_is_renumbered_to_the_same_bits() -> None:
 
 
 def test_bessel_race_takes_the_median_of_repeats() -> None:
-    runs, summary = speed.bessel_race(resolutions=(8, 16), repeats=3)
+    runs, summary = speed.bessel_race(resolutions=(8, 16), repeats=3, quartic_resolutions=(6, 8))
     ok = runs.filter(pl.col("status") == "ok")
-    # CN, FE and the baseline at both resolutions; the MSPH operator is refused
-    assert ok.height == 6
-    assert ok["repeats"].to_list() == [3] * 6
+    # CN, FE and the baseline at both resolutions, quartic CN at its two; the MSPH operator is refused
+    assert ok.height == 8
+    assert ok["repeats"].to_list() == [3] * 8
+    assert ok.filter(pl.col("laplacian") == "quartic")["resolution"].to_list() == [6, 8]
     assert runs.filter(pl.col("laplacian") == "msph")["status"].str.starts_with("UnstableOperatorError").all()
     assert set(summary["code"]) == {"shsph", "numpy_scipy"}
 

@@ -9,7 +9,12 @@ The conduction operator is ``laplacian="default"`` (M-matrix stencils with
 harmonic-mean pair conductivities: no growing mode for any h/dx, cloud,
 boundary or the axis; exact for quadratics where the neighbourhood allows),
 ``"brookshaw"`` (the Cleary-Monaghan form: an M-matrix, exactly conservative,
-second order on regular lattices only) or ``"msph"``
+second order on regular lattices only), ``"quartic"`` (fourth order: weighted
+least-squares stencils exact for every polynomial of degree <= 4, the default's
+row where a particle's fit is refused, e.g. at free edges; needs h >= 1.6 dx;
+fourth order only where the conductivity is uniform; not an M-matrix, so its
+stability is proved by an energy estimate on banded clouds or checked by the
+spectrum estimate) or ``"msph"``
 (the paper's direct form: k times the MSPH Laplacian of :class:`shsph.Operators`,
 exact for quadratics but prone to growing modes; see ``shsph.Operators``).
 In a scene the geometry is axisymmetric: ``(1/r) d/dr (r k dT/dr) + d/dz (k dT/dz)``.

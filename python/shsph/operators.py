@@ -81,9 +81,12 @@ class Operators:
         above ``max_condition``: raise :class:`shsph.IllConditionedError`
         (default), or fall back to order 1 and then to a Shepard value,
         recorded in :attr:`diagnostics`.
-    laplacian : {"default", "msph"}
+    laplacian : {"default", "quartic", "msph"}
         Keyword-only. "default": stable by construction (M-matrix stencils,
-        mirrored across the axis); "msph": the paper's direct form.
+        mirrored across the axis); "quartic": fourth order (least-squares
+        stencils exact for polynomials of degree <= 4, mirrored across the
+        axis, the default's row where a particle's fit is refused; h >= 1.6 dx);
+        "msph": the paper's direct form.
     max_condition : float
         Threshold on the dimensionless 1-norm condition number (default 1e8).
     threads : int, optional
@@ -175,6 +178,9 @@ class Operators:
 
         ``laplacian="default"``: the stable M-matrix stencils (no growing mode,
         exact for quadratics where the neighbourhood allows it; see
+        :meth:`stability`); ``"quartic"``: exact for every polynomial of degree
+        <= 4 where a particle's fit is accepted (well-posed and its row close to
+        diagonal dominance), else the default row (not an M-matrix: check
         :meth:`stability`); ``"msph"``: the paper's direct form f_xx + f_yy from
         the moment system (exact for every quadratic, but may have growing modes).
         """
@@ -210,8 +216,9 @@ class Operators:
     def diagnostics(self) -> pl.DataFrame:
         """Per particle: neighbours (itself included), condition_number, order_used,
         laplacian_residual (the default Laplacian's relative moment residual:
-        ~0 where the stencil is exact for quadratics; NaN for ``laplacian="msph"``
-        or without a Laplacian)."""
+        ~0 where the stencil is exact for quadratics; with ``laplacian="quartic"``
+        0 on the rows exact for quartics and the default row's residual elsewhere;
+        NaN for ``laplacian="msph"`` or without a Laplacian)."""
         d = self._core.diagnostics()
         return pl.DataFrame(
             {

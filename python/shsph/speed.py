@@ -289,10 +289,13 @@ def bessel_race(
     target: float = 1e-4,
     t_end: float = 0.05,
     repeats: int = 3,
+    quartic_resolutions: Sequence[int] = (6, 8, 10, 12, 16, 20),
 ) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(runs, summary): the Bessel case in shsph (default Laplacian with
     Crank-Nicolson and forward Euler; MSPH with forward Euler, which fails:
-    growing modes) and in the NumPy/SciPy baseline (forward Euler at its stable
+    growing modes; the quartic Laplacian with Crank-Nicolson at h = 1.6 dx and
+    dt = 0.5 dx^2, on ``quartic_resolutions``, the coarse grids where it meets
+    ``target``) and in the NumPy/SciPy baseline (forward Euler at its stable
     step, see :func:`_baseline_decay`); each run's wall time is the median of
     ``repeats`` (runs of a second or more once; column ``repeats``); the
     summary has each method's time to reach ``target`` and its ratio to the
@@ -302,20 +305,27 @@ def bessel_race(
     from shsph.errors import ShsphError
 
     rows = []
+
+    def shsph_run(n: int, lap: str, integ: str) -> None:
+        try:
+            f = _median_run(
+                functools.partial(validation.bessel, (n,), laplacian=lap, integrator=integ, t_end=t_end),
+                repeats,
+            )
+            rows.append(f.with_columns(code=pl.lit("shsph"), status=pl.lit("ok")))
+        except ShsphError as exc:  # an MSPH operator with a growing mode: no stable step
+            rows.append(_failed("shsph", lap, integ, n, exc))
+
+    # the quartic runs are a few ms: first, close in time to the baseline's
+    for n in quartic_resolutions:
+        shsph_run(n, "quartic", "crank_nicolson")
     for n in resolutions:
         for lap, integ in (
             ("default", "crank_nicolson"),
             ("default", "forward_euler"),
             ("msph", "forward_euler"),
         ):
-            try:
-                f = _median_run(
-                    functools.partial(validation.bessel, (n,), laplacian=lap, integrator=integ, t_end=t_end),
-                    repeats,
-                )
-                rows.append(f.with_columns(code=pl.lit("shsph"), status=pl.lit("ok")))
-            except ShsphError as exc:  # an MSPH operator with a growing mode: no stable step
-                rows.append(_failed("shsph", lap, integ, n, exc))
+            shsph_run(n, lap, integ)
         try:
             rows.append(
                 _median_run(functools.partial(_baseline_frame, n, t_end), repeats).with_columns(

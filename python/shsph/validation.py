@@ -80,9 +80,12 @@ def _decay_case(
     integrator: str,
     dt: float | str | None,
     t_end: float,
-    h_ratio: float,
+    h_ratio: float | None,
 ) -> pl.DataFrame:
     from shsph.heat import HeatProblem, lattice
+
+    quartic = laplacian == "quartic"
+    ratio = h_ratio if h_ratio is not None else (1.6 if quartic else 1.2)
 
     rows = []
     for n in resolutions:
@@ -104,11 +107,12 @@ def _decay_case(
             geometry = "planar"
         initial = np.where(fixed, 0.0, shape) + 1.0  # offset: temperatures stay > 0 (K)
         problem = HeatProblem(
-            pts, h_ratio * dx, 1.0, 1.0, 1.0, initial, fixed=fixed, geometry=geometry,
+            pts, ratio * dx, 1.0, 1.0, 1.0, initial, fixed=fixed, geometry=geometry,
             laplacian=laplacian,
         )  # fmt: skip
         explicit = integrator in ("forward_euler", "ssp_rk3")
-        step: float | str = dt if dt is not None else ("auto" if explicit else 0.25 * dx)
+        implicit_dt = 0.5 * dx * dx if quartic else 0.25 * dx
+        step: float | str = dt if dt is not None else ("auto" if explicit else implicit_dt)
         t0 = time.perf_counter()
         temp, steps, used = problem.solve(t_end, step, integrator)
         wall = time.perf_counter() - t0
@@ -130,14 +134,17 @@ def bessel(
     integrator: str = "crank_nicolson",
     dt: float | str | None = None,
     t_end: float = 0.05,
-    h_ratio: float = 1.2,
+    h_ratio: float | None = None,
 ) -> pl.DataFrame:
     """Bessel decay in a finite cylinder (axisymmetric, Dirichlet, axis included):
     T = 1 + J0(j01 r) sin(pi z) exp(-(j01^2 + pi^2) t) on [0, 1]^2 with
     unit diffusivity, error at ``t_end`` per resolution (cells per unit length).
-    ``dt=None``: 0.9 of the stable step for explicit integrators, 0.25 dx for
-    implicit ones. Columns: case, laplacian, integrator, resolution, dx, dt,
-    steps, error_l2, error_max, wall_time."""
+    ``dt=None``: 0.9 of the stable step for explicit integrators; for implicit
+    ones 0.25 dx, or 0.5 dx^2 with ``laplacian="quartic"`` (second order in
+    time against fourth in space). ``h_ratio=None``: h = 1.2 dx, or 1.6 dx with
+    the quartic form (its fits need the wider support). Columns: case,
+    laplacian, integrator, resolution, dx, dt, steps, error_l2, error_max,
+    wall_time."""
     return _decay_case("bessel", resolutions, laplacian, integrator, dt, t_end, h_ratio)
 
 
@@ -147,7 +154,7 @@ def sin_sin(
     integrator: str = "crank_nicolson",
     dt: float | str | None = None,
     t_end: float = 0.05,
-    h_ratio: float = 1.2,
+    h_ratio: float | None = None,
 ) -> pl.DataFrame:
     """sin-sin decay on the unit square (planar, Dirichlet):
     T = 1 + sin(pi x) sin(pi y) exp(-2 pi^2 t). Same columns as :func:`bessel`."""

@@ -59,6 +59,13 @@ impl BandedLu {
         Some(Self { n, kl, ku, data })
     }
 
+    /// The pivots `u_kk` of the factor, in order (for a symmetric matrix, all
+    /// positive iff it is positive definite).
+    pub fn pivots(&self) -> impl Iterator<Item = f64> + '_ {
+        let w = self.kl + self.ku + 1;
+        (0..self.n).map(move |k| self.data[k * w + self.kl])
+    }
+
     /// Overwrite `b` (length n) with the solution of (L U) x = b.
     pub fn solve(&self, b: &mut [f64]) {
         let (n, kl, ku, w) = (self.n, self.kl, self.ku, self.kl + self.ku + 1);

@@ -6,6 +6,11 @@
 //!   mean): `q_i = sum_j w_ij k_ij (T_j - T_i)`. No growing mode for any h/dx,
 //!   cloud, boundary or the axis; exact for quadratics where the moment
 //!   conditions are feasible; not exactly conservative.
+//! * [`ConductionForm::Quartic`]: the fourth-order stencils of
+//!   [`crate::quartic`] (exact for quartics; an M-matrix row where a particle's
+//!   fit is not accepted) in the same pair-conductivity form, so fourth order
+//!   only where the conductivity is uniform. Not an M-matrix: the heat
+//!   solver's stability check proves or refuses it.
 //! * [`ConductionForm::Msph`]: the paper's direct form, `k_i` times the MSPH
 //!   Laplacian (second derivatives of the 6x6 system). Reproduces quadratics
 //!   exactly, but as a time-stepping operator it can have growing modes
@@ -38,6 +43,8 @@ pub enum ConductionForm {
     /// the stable default: M-matrix Laplacian stencils ([`crate::positive`])
     /// with harmonic-mean pair conductivities
     Positive,
+    /// fourth order ([`crate::quartic`]) with the default's pair conductivities
+    Quartic,
     Msph,
     Brookshaw,
 }
@@ -47,13 +54,14 @@ impl ConductionForm {
     pub fn from_name(name: &str) -> Result<Self> {
         match name {
             "default" | "positive" => Ok(Self::Positive),
+            "quartic" => Ok(Self::Quartic),
             "msph" => Ok(Self::Msph),
             "brookshaw" => Ok(Self::Brookshaw),
             other => Err(CoreError::input(
                 "laplacian",
                 format!(
-                    "unknown conduction operator {other:?}; expected \"default\", \"brookshaw\" \
-                     or \"msph\""
+                    "unknown conduction operator {other:?}; expected \"default\", \"quartic\", \
+                     \"brookshaw\" or \"msph\""
                 ),
             )),
         }
@@ -86,16 +94,16 @@ impl Conduction {
         skip: Option<&[bool]>,
     ) -> Result<Self> {
         match form {
-            ConductionForm::Msph | ConductionForm::Positive => {
+            ConductionForm::Msph | ConductionForm::Positive | ConductionForm::Quartic => {
                 let msph = form == ConductionForm::Msph;
                 let opts = StencilOptions {
                     order: if msph { 2 } else { options.order },
                     laplacian: true,
                     derivatives: false,
-                    laplacian_form: if msph {
-                        LaplacianForm::Msph
-                    } else {
-                        LaplacianForm::Positive
+                    laplacian_form: match form {
+                        ConductionForm::Msph => LaplacianForm::Msph,
+                        ConductionForm::Quartic => LaplacianForm::Quartic,
+                        _ => LaplacianForm::Positive,
                     },
                     ..options
                 };

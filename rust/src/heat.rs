@@ -39,6 +39,11 @@ mod explicit;
 /// would only be worked out to be refused.
 pub const SPARSE_MAX: usize = 70_000;
 
+/// Growth rate (relative to the Gershgorin radius of A) below which the
+/// energy estimate counts an operator as having no growing mode: round-off
+/// (the full check refuses from 1e-9 of the spectral radius).
+const ENERGY_TOLERANCE: f64 = 1e-10;
+
 /// The sparse factor's pattern, worked out once per solver: it depends on
 /// the stencils alone, not on the step length.
 #[derive(Debug, Clone)]
@@ -841,10 +846,100 @@ impl HeatSolver {
     /// skips the Arnoldi estimate of [`Self::check_stability`] (a 120-vector
     /// Krylov basis and a Schur decomposition: tens of ms on small clouds).
     /// `false` is no verdict: the full check decides.
+    ///
+    /// Where the bound does not suffice (a stencil with negative off-diagonal
+    /// weights, the quartic form) an energy estimate is tried on clouds
+    /// whose band is small enough to factor ([`Self::energy_excluded`]).
     pub fn growth_excluded(&self) -> bool {
         let (scaled, free) = self.scaled_operator();
         let (real, radius) = spectrum::gershgorin(&self.ops.neighbours, &scaled, &free);
-        radius.is_finite() && real <= 1e-12 * radius
+        if !radius.is_finite() {
+            return false;
+        }
+        real <= 1e-12 * radius || self.energy_excluded(ENERGY_TOLERANCE * radius)
+    }
+
+    /// Whether the energy `E = sum_i m_i T_i^2` (free particles, `m_i = rho_i
+    /// c_p,i mu_i`, `mu_i` the particle's measure, on the axis `V_i sqrt(V_i) / 8`,
+    /// the ring of half a spacing round it) proves that every eigenvalue of A
+    /// has `Re(lambda) < delta` (1/s): true when `delta M - (M A + A^T M) / 2`
+    /// is positive definite (then `Re(v* M A v) < delta v* M v` for every v),
+    /// shown by its band factor's pivots all being positive (a symmetric
+    /// matrix is positive definite iff elimination without pivoting meets only
+    /// positive pivots). `M A = diag(mu) C`, so the test reads the conduction
+    /// weights C directly. False (no verdict) where the band is too wide to
+    /// factor ([`banded::worth_factoring`]) or a pivot is not positive.
+    /// Serial; `n b^2` multiply-adds (b: the bandwidth), a fraction of the
+    /// implicit factor that follows it.
+    pub fn energy_excluded(&self, delta: f64) -> bool {
+        let n = self.t.len();
+        let bw = self.bandwidth;
+        if !(delta >= 0.0) || !banded::worth_factoring(n, bw, bw) {
+            return false;
+        }
+        let nb = &self.ops.neighbours;
+        let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
+        let mu: Vec<f64> = (0..n)
+            .map(|i| {
+                let m = self.measure[i];
+                if m > 0.0 {
+                    m
+                } else {
+                    let v = self.ops.volumes[i];
+                    v * v.sqrt() / 8.0
+                }
+            })
+            .collect();
+        if mu.iter().any(|m| !(m.is_finite() && *m > 0.0)) {
+            return false;
+        }
+        // the transposed entries, by row: (row j) <- (i, -mu_i C_ij / 2)
+        let mut counts = vec![0usize; n + 1];
+        for i in 0..n {
+            if self.fixed[i] {
+                continue;
+            }
+            for &j in &idx[off[i]..off[i + 1]] {
+                counts[j as usize + 1] += 1;
+            }
+        }
+        for j in 0..n {
+            counts[j + 1] += counts[j];
+        }
+        let mut fill = counts.clone();
+        let mut transposed = vec![(0usize, 0.0f64); counts[n]];
+        for i in 0..n {
+            if self.fixed[i] {
+                continue;
+            }
+            for k in off[i]..off[i + 1] {
+                let j = idx[k] as usize;
+                transposed[fill[j]] = (i, -0.5 * mu[i] * w[k]);
+                fill[j] += 1;
+            }
+        }
+        let fixed = &self.fixed;
+        let (mu, transposed, counts) = (&mu, &transposed, &counts);
+        let row = |i: usize| {
+            let free = !fixed[i];
+            let diagonal = if free {
+                delta * mu[i] * self.rho[i] * self.cp[i]
+            } else {
+                1.0 // a fixed particle's row and column are left out: identity
+            };
+            let own = (off[i]..off[i + 1])
+                .filter(move |&k| free && !fixed[idx[k] as usize])
+                .map(move |k| (idx[k] as usize, -0.5 * mu[i] * w[k]));
+            let theirs = transposed[counts[i]..counts[i + 1]]
+                .iter()
+                .copied()
+                .filter(move |_| free);
+            std::iter::once((i, diagonal)).chain(own).chain(theirs)
+        };
+        match BandedLu::factor(n, bw, bw, row) {
+            Some(lu) => lu.pivots().all(|p| p > 0.0),
+            None => false,
+        }
     }
 
     /// Refuse an operator with a growing mode; otherwise return the spectrum
@@ -919,6 +1014,7 @@ impl Integrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::operators::Geometry;
 
     /// The largest |a_i - b_i|.
     fn max_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -929,7 +1025,48 @@ mod tests {
 
     /// A side x side lattice on the unit square, rim held fixed, density
     /// varying across it (so c / (rho c_p) differs from row to row).
+    #[test]
+    fn the_energy_estimate_proves_quartic_stencils_stable() {
+        for geometry in [Geometry::Planar, Geometry::Axisymmetric] {
+            let s = lattice_solver_of(13, ConductionForm::Quartic, 1.6, geometry);
+            let (scaled, free) = s.scaled_operator();
+            let (real, radius) = spectrum::gershgorin(&s.ops.neighbours, &scaled, &free);
+            // Gershgorin alone cannot tell (negative off-diagonal weights) ...
+            assert!(real > 1e-3 * radius, "{geometry:?}: {real:e} vs {radius:e}");
+            // ... the energy estimate can, and the spectrum agrees
+            assert!(s.energy_excluded(0.0), "{geometry:?}");
+            assert!(s.growth_excluded(), "{geometry:?}");
+            let spectrum = s.check_stability(1.6 / 12.0, 2).unwrap();
+            assert!(spectrum.max_real < 0.0, "{geometry:?}: {}", spectrum.max_real);
+        }
+        // the M-matrix default passes it too
+        assert!(lattice_solver(9).energy_excluded(0.0));
+    }
+
+    #[test]
+    fn the_energy_estimate_refuses_a_growing_operator() {
+        let mut s = lattice_solver_of(9, ConductionForm::Quartic, 1.6, Geometry::Planar);
+        s.ops.weights.iter_mut().for_each(|w| *w = -*w);
+        assert!(!s.energy_excluded(0.0));
+        assert!(!s.growth_excluded());
+        assert!(s.check_stability(1.6 / 8.0, 2).is_err());
+        // nor can it be asked for a negative or NaN margin
+        let s = lattice_solver(9);
+        assert!(!s.energy_excluded(-1.0) && !s.energy_excluded(f64::NAN));
+    }
+
     fn lattice_solver(side: usize) -> HeatSolver {
+        lattice_solver_of(side, ConductionForm::Positive, 1.2, Geometry::Planar)
+    }
+
+    /// A side x side lattice on the unit square, its rim fixed, variable rho;
+    /// h = `ratio` dx.
+    fn lattice_solver_of(
+        side: usize,
+        form: ConductionForm,
+        ratio: f64,
+        geometry: Geometry,
+    ) -> HeatSolver {
         let dx = 1.0 / (side - 1) as f64;
         let mut points = Vec::new();
         for j in 0..side {
@@ -943,7 +1080,9 @@ mod tests {
             i == 0 || j == 0 || i == side - 1 || j == side - 1
         };
         let mut setup = setup_of(points.clone(), 2);
-        setup.h = vec![1.2 * dx];
+        setup.h = vec![ratio * dx];
+        setup.form = form;
+        setup.options.geometry = geometry;
         setup.rho = (0..n).map(|k| 1.0 + points[2 * k]).collect();
         setup.initial = (0..n)
             .map(|k| 1.0 + (3.0 * points[2 * k + 1]).sin())

@@ -21,6 +21,7 @@ pub mod neighbours;
 pub mod nnls;
 pub mod operators;
 pub mod positive;
+pub mod quartic;
 pub mod rheology;
 pub mod settling;
 pub mod simulation;

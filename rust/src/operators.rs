@@ -17,6 +17,7 @@ use crate::moments::lanes::{self, LANES};
 use crate::moments::{self, derivative_names, system_size, Failure, Neighbourhood};
 use crate::neighbours::NeighbourList;
 use crate::positive;
+use crate::quartic;
 use crate::sparse;
 
 /// Particles per parallel work item when building.
@@ -54,6 +55,9 @@ pub enum LaplacianForm {
     /// The paper's direct form: sum of MSPH second derivatives (exact for
     /// quadratics, may have growing modes).
     Msph,
+    /// Fourth order: least-squares stencils exact for quartics
+    /// ([`crate::quartic`]), the M-matrix row where such a fit is not accepted.
+    Quartic,
 }
 
 impl LaplacianForm {
@@ -62,9 +66,13 @@ impl LaplacianForm {
         match name {
             "default" | "positive" => Ok(Self::Positive),
             "msph" => Ok(Self::Msph),
+            "quartic" => Ok(Self::Quartic),
             other => Err(CoreError::input(
                 "laplacian",
-                format!("unknown Laplacian {other:?}; expected \"default\" (stable) or \"msph\" (the paper's)"),
+                format!(
+                    "unknown Laplacian {other:?}; expected \"default\" (stable), \"quartic\" \
+                     (fourth order) or \"msph\" (the paper's)"
+                ),
             )),
         }
     }
@@ -501,7 +509,9 @@ impl<const D: usize> Chunk<'_, D> {
             self.options,
         );
         let (first, end) = (self.first, (self.first + CHUNK).min(self.n));
-        let positive = options.laplacian_form == LaplacianForm::Positive;
+        // the quartic form falls back to the positive rows: neither needs the MSPH solve
+        let positive = options.laplacian_form != LaplacianForm::Msph;
+        let quartic = options.laplacian_form == LaplacianForm::Quartic;
         let solves = options.derivatives || (options.laplacian && !positive);
         let mut scratch: [moments::Scratch<M>; LANES] = Default::default();
         let mut wbuf: Vec<f64> = Vec::new();
@@ -568,8 +578,13 @@ impl<const D: usize> Chunk<'_, D> {
                     order_out[k] = options.order as u8;
                 }
                 if options.laplacian && positive {
-                    res_out[k] =
-                        positive::laplacian_weights::<D>(kernel, i, nb, options.geometry, l_i);
+                    res_out[k] = if quartic
+                        && quartic::laplacian_weights::<D>(kernel, i, nb, options.geometry, l_i)
+                    {
+                        0.0 // exact for quartics
+                    } else {
+                        positive::laplacian_weights::<D>(kernel, i, nb, options.geometry, l_i)
+                    };
                 }
             }
         }

@@ -8,5 +8,6 @@ mod kernel;
 mod neighbours;
 mod policy;
 mod properties;
+mod quartic;
 mod reproduction;
 mod stability;
