@@ -124,7 +124,7 @@ def clouds(draw, max_points: int = 10_000):
     st.sampled_from(["revised_gaussian", "cubic_spline", "wendland_c2"]),
     st.sampled_from([1, 2]),
     st.sampled_from(["error", "fallback"]),
-    st.sampled_from(["default", "msph"]),
+    st.sampled_from(["default", "quartic", "msph"]),
     st.sampled_from(["planar", "axisymmetric"]),
 )
 def test_operators_never_panic_or_return_nonfinite(cloud, kernel, order, policy, laplacian, geometry):
@@ -299,7 +299,7 @@ def test_random_particle_sets(scene):
     ),
     st.booleans(),
     st.sampled_from(["forward_euler", "ssp_rk3", "backward_euler", "crank_nicolson"]),
-    st.sampled_from(["default", "msph", "brookshaw"]),
+    st.sampled_from(["default", "quartic", "msph", "brookshaw"]),
 )
 def test_random_heat_problems(n, dim, junk, reaction, integrator, laplacian):
     EXAMPLES["heat"] += 1

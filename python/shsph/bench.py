@@ -154,7 +154,7 @@ def write(frame: pl.DataFrame, out: Path, name: str) -> Path:
     return path
 
 
-ACCURACY_LAPLACIANS = ("default", "brookshaw", "msph")
+ACCURACY_LAPLACIANS = ("default", "quartic", "brookshaw", "msph")
 ACCURACY_INTEGRATORS = ("forward_euler", "ssp_rk3", "backward_euler", "crank_nicolson")
 
 
@@ -165,7 +165,8 @@ def accuracy(
 ) -> pl.DataFrame:
     """Error against the exact solution beside wall time, for each case
     (Bessel, sin-sin) x operator x integrator x resolution. Explicit
-    integrators step at 0.9 of the stable limit, implicit ones at 0.25 dx.
+    integrators step at 0.9 of the stable limit, implicit ones at 0.25 dx
+    (the quartic form: 0.5 dx^2, h = 1.6 dx; see :func:`shsph.validation.bessel`).
     Failures (an unstable operator, an axis particle the form cannot take)
     are rows with ``status`` set and null errors."""
     from shsph import validation

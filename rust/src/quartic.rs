@@ -348,7 +348,7 @@ fn fit<const D: usize, const M: usize>(
         .filter(|&(s, _)| s != self_slot)
         .map(|(_, w)| w.abs())
         .sum();
-    centre < 0.0 && off.is_finite() && off <= MAX_OFF_RATIO * -centre
+    centre < 0.0 && centre.is_finite() && off.is_finite() && off <= MAX_OFF_RATIO * -centre
 }
 
 /// Cholesky factor in place of the symmetric matrix `a`: its lower triangle
