@@ -23,6 +23,7 @@ pub mod operators;
 pub mod positive;
 pub mod quartic;
 pub mod rheology;
+pub mod scratch;
 pub mod settling;
 pub mod simulation;
 pub mod sparse;

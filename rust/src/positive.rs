@@ -29,6 +29,7 @@ use crate::kernel::Kernel;
 use crate::moments::Neighbourhood;
 use crate::nnls;
 use crate::operators::{Geometry, AXIS_TOLERANCE};
+use crate::scratch;
 
 /// Regularisation weight (dimensionless).
 const PENALTY: f64 = 1e-11;
@@ -70,11 +71,7 @@ pub fn laplacian_weights<const D: usize>(
     geometry: Geometry,
     out: &mut [f64],
 ) -> f64 {
-    SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut scratch) => weights_into::<D>(kernel, i, nb, geometry, out, &mut scratch),
-        // not reached (no re-entry), but never a panic: fresh buffers
-        Err(_) => weights_into::<D>(kernel, i, nb, geometry, out, &mut Scratch::default()),
-    })
+    scratch::with(&SCRATCH, |s| weights_into::<D>(kernel, i, nb, geometry, out, s))
 }
 
 fn weights_into<const D: usize>(
@@ -99,28 +96,10 @@ fn weights_into<const D: usize>(
     } = scratch;
     slots.clear();
     offs.clear();
-    let mut self_slot = 0;
-    for (slot, &j) in nb.neighbours.iter().enumerate() {
-        let xj = &nb.points[j as usize];
-        let mut s = [0.0; D];
-        for a in 0..D {
-            s[a] = (xj[a] - nb.xi[a]) / h;
-        }
-        if j as usize == i {
-            self_slot = slot;
-        } else if s.iter().any(|&x| x != 0.0) {
-            slots.push(slot); // coincident points exchange nothing
-            offs.extend_from_slice(&s);
-        }
-        if axi && xj[0] > 0.0 {
-            // ghost at (-r_j, z_j)
-            let mut g = s;
-            g[0] = (-xj[0] - nb.xi[0]) / h;
-            if g.iter().map(|x| x * x).sum::<f64>() <= 4.0 {
-                slots.push(slot);
-                offs.extend_from_slice(&g);
-            }
-        }
+    let self_slot = nb.neighbours.iter().position(|&j| j as usize == i).unwrap_or(0);
+    for (slot, s) in fitted_offsets(i, nb, axi) {
+        slots.push(slot);
+        offs.extend_from_slice(&s);
     }
     out.fill(0.0);
     let n = slots.len();
@@ -203,6 +182,37 @@ fn weights_into<const D: usize>(
     out[self_slot] += diag;
     let scale = b.iter().map(|x| x * x).sum::<f64>().sqrt();
     residual / scale
+}
+
+/// Particle i's neighbours as scaled offsets `s = (x_j - x_i) / h_i` with
+/// their neighbour slots, i itself and points coincident with it left out;
+/// with `axi`, each neighbour j with r_j > 0 (i included) followed by its
+/// ghost at (-r_j, z_j) where that lies within the support (|s| <= 2). The
+/// fits of this module and of [`crate::quartic`] take these points.
+pub fn fitted_offsets<'a, const D: usize>(
+    i: usize,
+    nb: &'a Neighbourhood<'a, D>,
+    axi: bool,
+) -> impl Iterator<Item = (usize, [f64; D])> + 'a {
+    let h = nb.h;
+    nb.neighbours.iter().enumerate().flat_map(move |(slot, &j)| {
+        let xj = &nb.points[j as usize];
+        let mut s = [0.0; D];
+        for a in 0..D {
+            s[a] = (xj[a] - nb.xi[a]) / h;
+        }
+        // coincident points exchange nothing
+        let real = (j as usize != i && s.iter().any(|&x| x != 0.0)).then_some((slot, s));
+        let ghost = (axi && xj[0] > 0.0)
+            .then(|| {
+                let mut g = s;
+                g[0] = (-xj[0] - nb.xi[0]) / h;
+                g
+            })
+            .filter(|g| g.iter().map(|x| x * x).sum::<f64>() <= 4.0)
+            .map(|g| (slot, g));
+        real.into_iter().chain(ghost)
+    })
 }
 
 /// Solve `min sum_j w_j^2 / d_j  s.t.  A w = b, w >= 0` through its dual:

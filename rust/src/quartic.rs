@@ -39,6 +39,8 @@ use std::cell::RefCell;
 use crate::kernel::Kernel;
 use crate::moments::Neighbourhood;
 use crate::operators::{Geometry, AXIS_TOLERANCE};
+use crate::positive::fitted_offsets;
+use crate::scratch;
 
 /// Smallest accepted Cholesky pivot of the normal matrix, relative to its
 /// diagonal entry (1 - R^2 of that monomial regressed on the earlier ones).
@@ -176,31 +178,16 @@ pub fn laplacian_weights<const D: usize>(
     geometry: Geometry,
     out: &mut [f64],
 ) -> bool {
-    SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut scratch) => weights_into::<D>(kernel, i, nb, geometry, out, &mut scratch),
-        // not reached (no re-entry), but never a panic: fresh buffers
-        Err(_) => weights_into::<D>(kernel, i, nb, geometry, out, &mut Scratch::default()),
+    // the system's size as a constant, so its loops unroll and vectorise
+    scratch::with(&SCRATCH, |s| match D {
+        1 => fit::<D, 4>(kernel, i, nb, geometry, out, s),
+        2 => fit::<D, 14>(kernel, i, nb, geometry, out, s),
+        3 => fit::<D, 34>(kernel, i, nb, geometry, out, s),
+        _ => false, // (runs of prefixes hold at most 2 exponents)
     })
 }
 
-fn weights_into<const D: usize>(
-    kernel: &Kernel,
-    i: usize,
-    nb: &Neighbourhood<'_, D>,
-    geometry: Geometry,
-    out: &mut [f64],
-    scratch: &mut Scratch,
-) -> bool {
-    // the system's size as a constant, so its loops unroll and vectorise
-    match D {
-        1 => fit::<D, 4>(kernel, i, nb, geometry, out, scratch),
-        2 => fit::<D, 14>(kernel, i, nb, geometry, out, scratch),
-        3 => fit::<D, 34>(kernel, i, nb, geometry, out, scratch),
-        _ => false, // (runs of prefixes hold at most 2 exponents)
-    }
-}
-
-/// [`weights_into`] for M monomials (M = the number of exponents of D variables).
+/// [`laplacian_weights`] for M monomials (M = the number of exponents of D variables).
 fn fit<const D: usize, const M: usize>(
     kernel: &Kernel,
     i: usize,
@@ -245,12 +232,11 @@ fn fit<const D: usize, const M: usize>(
     slots.clear();
     weights.clear();
     rows.clear();
-    let mut self_slot = None;
     let w0 = kernel.radial_q2(0.0).0;
     let mut push = |slot: usize, s: [f64; D]| {
         let q2: f64 = s.iter().map(|x| x * x).sum();
-        if q2 == 0.0 || q2 > 4.0 {
-            return; // coincident points exchange nothing; beyond the support
+        if q2 > 4.0 {
+            return; // beyond the support (a neighbour found by its own, larger h)
         }
         let w = kernel.radial_q2(q2).0 / w0;
         if !(w > 0.0) {
@@ -285,24 +271,10 @@ fn fit<const D: usize, const M: usize>(
             }
         }
     };
-    for (slot, &j) in nb.neighbours.iter().enumerate() {
-        let xj = &nb.points[j as usize];
-        let mut s = [0.0; D];
-        for a in 0..D {
-            s[a] = (xj[a] - nb.xi[a]) / h;
-        }
-        if j as usize == i {
-            self_slot = Some(slot);
-        } else {
-            push(slot, s);
-        }
-        if axi && xj[0] > 0.0 {
-            // ghost at (-r_j, z_j); i's own ghost is a distinct point off the axis
-            let mut g = s;
-            g[0] = (-xj[0] - nb.xi[0]) / h;
-            push(slot, g);
-        }
+    for (slot, s) in fitted_offsets(i, nb, axi) {
+        push(slot, s);
     }
+    let self_slot = nb.neighbours.iter().position(|&j| j as usize == i);
     let Some(self_slot) = self_slot else {
         return false;
     };
