@@ -869,8 +869,10 @@ impl HeatSolver {
     /// positive pivots). `M A = diag(mu) C`, so the test reads the conduction
     /// weights C directly. False (no verdict) where the band is too wide to
     /// factor ([`banded::worth_factoring`]) or a pivot is not positive.
-    /// Serial; `n b^2` multiply-adds (b: the bandwidth), a fraction of the
-    /// implicit factor that follows it.
+    /// Serial; `n b^2` multiply-adds (b: the bandwidth), the cost of one banded
+    /// implicit factor. Any positive weights would do; these fail on clouds
+    /// without a fixed particle unless `mu` is a left null vector of C (the
+    /// constant mode is then not damped in this norm): those go to the full check.
     pub fn energy_excluded(&self, delta: f64) -> bool {
         let n = self.t.len();
         let bw = self.bandwidth;

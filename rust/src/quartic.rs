@@ -21,7 +21,8 @@
 //! lattices (symmetric neighbourhoods cancel the fifth-order term) and third
 //! order on irregular clouds. The fit needs a well-spread neighbourhood: in
 //! 2D h >= 1.6 dx (support 3.2 dx, ~37 neighbours); below that the fits are
-//! refused, or too few of them are kept for fourth order (see [`MIN_POINTS`]).
+//! refused (h <= 1.4 dx), or those kept are too few for fourth order (see
+//! [`MIN_POINTS`]).
 //!
 //! A row is not an M-matrix row (it has negative off-diagonal weights), so it
 //! is kept only where it is close to one: a well-conditioned fit (every
@@ -51,10 +52,11 @@ pub const MAX_OFF_RATIO: f64 = 1.5;
 
 /// Fewest fitted points (ghosts included) per monomial, as a ratio: 3/2
 /// (21 points in 2D). A fit barely determined by its points is exact for
-/// quartics but noisy on everything else: at h = 1.2-1.5 dx (20 lattice
+/// quartics but noisy on everything else: at h = 1.2-1.4 dx (20 lattice
 /// neighbours for 14 monomials) rows mixed with the default ones gave first
-/// or second order on the Bessel case; with this rule such rows are refused
-/// (the default form's bits) and h >= 1.6 dx gives fourth order.
+/// order on the Bessel case; this rule refuses them all there (the default
+/// form's bits). At 1.45-1.5 dx (24-28 points) most rows are accepted but the
+/// mixture is still second order (2.07 at 1.5 dx); h >= 1.6 dx gives fourth.
 const MIN_POINTS: (usize, usize) = (3, 2);
 
 /// Highest total degree of the fit.
