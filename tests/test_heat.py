@@ -339,7 +339,8 @@ def test_the_quartic_laplacian_is_fourth_order_on_the_bessel_case():
     quartic = validation.bessel((8, 10, 12, 16), laplacian="quartic")
     assert validation.observed_order(quartic) > 3.5
     errs = quartic["error_l2"].to_list()
-    assert errs[1] < 1e-4 and errs[-1] < 1e-5
+    assert errs[1] < 1e-4
+    assert errs[-1] < 1e-5
     # the default Laplacian's error at 16 cells at the same small step: 100x larger
     default = validation.bessel((16,), dt=0.5 / 16**2)
     assert default["error_l2"][0] > 100 * errs[-1]
