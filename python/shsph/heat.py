@@ -14,11 +14,12 @@ least-squares stencils exact for every polynomial of degree <= 4, the default's
 row where a particle's fit is refused, e.g. at free edges; needs h >= 1.6 dx;
 fourth order only where the conductivity is uniform; not an M-matrix, so its
 stability is proved by an energy estimate on banded clouds or checked by the
-spectrum estimate; implicit steps take the direct factor only while every row
-of ``I - c A`` stays diagonally dominant, about ``alpha dt <= 1.9 dx^2`` for
-Crank-Nicolson (``0.95 dx^2`` backward Euler) at h = 1.6 dx, BiCGStab beyond:
-with fourth order in space, ``dt ~ dx^2`` is the step that balances
-Crank-Nicolson's second order in time anyway) or ``"msph"``
+spectrum estimate; implicit steps factor ``I - c A`` directly while its rows
+stay diagonally dominant, about ``alpha dt <= 1.9 dx^2`` for Crank-Nicolson
+(``0.95 dx^2`` backward Euler) at h = 1.6 dx, and beyond that where the energy
+estimate holds (then elimination without pivoting meets no zero pivot; the
+factor must also solve a test system to 1e-10), else BiCGStab; with fourth
+order in space, ``dt ~ dx^2`` balances Crank-Nicolson's second order in time) or ``"msph"``
 (the paper's direct form: k times the MSPH Laplacian of :class:`shsph.Operators`,
 exact for quadratics but prone to growing modes; see ``shsph.Operators``).
 In a scene the geometry is axisymmetric: ``(1/r) d/dr (r k dT/dr) + d/dz (k dT/dz)``.

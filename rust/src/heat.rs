@@ -168,6 +168,9 @@ pub struct HeatSolver {
     sparse_max: usize,
     /// its pattern, once worked out
     pattern: Pattern,
+    /// the energy estimate's bound on the growth rate (1/s), once worked
+    /// out: None inside where it proves nothing ([`Self::energy_bound`])
+    energy: Option<Option<f64>>,
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
@@ -403,6 +406,7 @@ impl HeatSolver {
             direct: None,
             sparse_max: SPARSE_MAX,
             pattern: Pattern::Unknown,
+            energy: None,
             t_next: Vec::new(),
             halo: Vec::new(),
             stages: Default::default(),
@@ -661,7 +665,12 @@ impl HeatSolver {
     /// Factor `I - c A` (free rows; fixed rows are the identity) for the
     /// steps that follow, where every free row is strictly diagonally
     /// dominant (elimination without pivoting is then stable; true of the
-    /// default M-matrix Laplacian for any c > 0): as a banded LU where
+    /// default M-matrix Laplacian for any c > 0), or where the energy
+    /// estimate bounds the growth rate by delta with `c delta <= 1/2` (then
+    /// `M (I - c A)` has a positive definite symmetric part, so every pivot
+    /// of elimination without pivoting is nonzero: the quartic form at steps
+    /// past dominance) and the factor then solves a test right-hand side to a
+    /// relative residual of 1e-10 (else BiCGStab): as a banded LU where
     /// [`banded::worth_factoring`] says the band is small enough, else as a
     /// sparse LU on a nested-dissection order for up to [`SPARSE_MAX`]
     /// particles where [`dissection::worth_factoring`] accepts its fill.
@@ -674,13 +683,15 @@ impl HeatSolver {
         }
         let n = self.t.len();
         let bw = self.bandwidth;
+        let dominant = (0..n).filter(|&i| !self.fixed[i]).all(|i| {
+            let s = c / (self.rho[i] * self.cp[i]);
+            let (own, others) = self.row_weights(i);
+            (1.0 - s * own).abs() > s * others
+        });
+        let proven = !dominant && matches!(self.energy_bound(), Some(d) if c * d <= 0.5);
         let nb = &self.ops.neighbours;
         let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
         let scale = |i: usize| c / (self.rho[i] * self.cp[i]);
-        let dominant = (0..n).filter(|&i| !self.fixed[i]).all(|i| {
-            let (own, others) = self.row_weights(i);
-            (1.0 - scale(i) * own).abs() > scale(i) * others
-        });
         let fixed = &self.fixed;
         let row = |i: usize| {
             let (free, s) = (!fixed[i], scale(i));
@@ -692,7 +703,7 @@ impl HeatSolver {
         let mut pattern = std::mem::replace(&mut self.pattern, Pattern::Unknown);
         // the band where it is small (its contiguous elimination is quicker
         // than ordering the cloud up to its size limit), else the sparse factor
-        let lu = if !dominant {
+        let lu = if !(dominant || proven) {
             None
         } else if banded::worth_factoring(n, bw, bw) {
             BandedLu::factor(n, bw, bw, row).map(Factor::Banded)
@@ -712,8 +723,48 @@ impl HeatSolver {
         } else {
             None
         };
+        // past dominance, a factor is kept only if it solves a test system
+        let lu = lu.filter(|f| !proven || self.factor_solves(c, f));
         self.pattern = pattern;
         self.direct = Some((c, lu));
+    }
+
+    /// Whether `f` solves `(I - c A) x = b` for a fixed test `b` (entries
+    /// 1..2, all rows) to a relative residual (2-norm) of 1e-10.
+    fn factor_solves(&self, c: f64, f: &Factor) -> bool {
+        let n = self.t.len();
+        let b: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64 / 7.0).collect();
+        let mut x = b.clone();
+        f.solve(&mut x);
+        let nb = &self.ops.neighbours;
+        let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
+        let (mut res, mut norm) = (0.0, 0.0);
+        for i in 0..n {
+            let mut ax = x[i];
+            if !self.fixed[i] {
+                let s = c / (self.rho[i] * self.cp[i]);
+                let lx: f64 = (off[i]..off[i + 1]).map(|k| w[k] * x[idx[k] as usize]).sum();
+                ax -= s * lx;
+            }
+            res += (b[i] - ax) * (b[i] - ax);
+            norm += b[i] * b[i];
+        }
+        res.is_finite() && res.sqrt() <= 1e-10 * norm.sqrt()
+    }
+
+    /// The energy estimate's bound on the growth rate of A (1/s): the
+    /// tolerance [`ENERGY_TOLERANCE`] times the Gershgorin radius where
+    /// [`Self::energy_excluded`] proves it, else None. Worked out once (the
+    /// operator is fixed for the solver's life).
+    fn energy_bound(&mut self) -> Option<f64> {
+        if self.energy.is_none() {
+            let (scaled, free) = self.scaled_operator();
+            let (_, radius) = spectrum::gershgorin(&self.ops.neighbours, &scaled, &free);
+            let delta = ENERGY_TOLERANCE * radius;
+            let proven = radius.is_finite() && self.energy_excluded(delta);
+            self.energy = Some(proven.then_some(delta));
+        }
+        self.energy.flatten()
     }
 
     /// How the last implicit step solved `I - c A` (see
@@ -1043,6 +1094,40 @@ mod tests {
         }
         // the M-matrix default passes it too
         assert!(lattice_solver(9).energy_excluded(0.0));
+    }
+
+    #[test]
+    fn past_dominance_the_energy_estimate_keeps_the_direct_factor() {
+        for geometry in [Geometry::Planar, Geometry::Axisymmetric] {
+            let mut s = lattice_solver_of(17, ConductionForm::Quartic, 1.6, geometry);
+            let n = s.t.len();
+            let dx2 = 1.0 / 256.0;
+            // c = 4 dx^2 (rho >= 1): quartic rows are no longer dominant
+            let c = 4.0 * dx2;
+            let dominant = (0..n).filter(|&i| !s.fixed[i]).all(|i| {
+                let k = c / (s.rho[i] * s.cp[i]);
+                let (own, others) = s.row_weights(i);
+                (1.0 - k * own).abs() > k * others
+            });
+            assert!(!dominant, "{geometry:?}");
+            s.factor_implicit(c);
+            let Some((_, Some(lu @ Factor::Banded(_)))) = &s.direct else {
+                panic!("{geometry:?}: the proven system should be factored");
+            };
+            let rhs: Vec<f64> = (0..n).map(|i| 1.0 + (i as f64 * 0.7).cos()).collect();
+            let mut direct = rhs.clone();
+            lu.solve(&mut direct);
+            let iterative = s.solve_implicit(c, &rhs, rhs.clone()).unwrap();
+            let scale = direct.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let diff = max_diff(&direct, &iterative);
+            assert!(diff <= 1e-9 * scale, "{geometry:?}: {diff:e}");
+            assert_eq!(s.implicit_solver(), Some("banded_lu"));
+        }
+        // a growing operator is proven nothing: not factored past dominance
+        let mut s = lattice_solver_of(9, ConductionForm::Quartic, 1.6, Geometry::Planar);
+        s.ops.weights.iter_mut().for_each(|w| *w = -*w);
+        s.factor_implicit(0.05);
+        assert_eq!(s.implicit_solver(), Some("bicgstab"));
     }
 
     #[test]
