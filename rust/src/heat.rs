@@ -27,7 +27,7 @@ use crate::error::{CoreError, Result};
 use crate::operators::StencilOptions;
 use crate::rheology::GAS_CONSTANT;
 use crate::spectrum::{self, Spectrum};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 mod explicit;
 
@@ -170,7 +170,7 @@ pub struct HeatSolver {
     pattern: Pattern,
     /// the energy estimate's bound on the growth rate (1/s), once worked
     /// out: None inside where it proves nothing ([`Self::energy_bound`])
-    energy: Option<Option<f64>>,
+    energy: OnceLock<Option<f64>>,
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
@@ -406,7 +406,7 @@ impl HeatSolver {
             direct: None,
             sparse_max: SPARSE_MAX,
             pattern: Pattern::Unknown,
-            energy: None,
+            energy: OnceLock::new(),
             t_next: Vec::new(),
             halo: Vec::new(),
             stages: Default::default(),
@@ -756,15 +756,13 @@ impl HeatSolver {
     /// tolerance [`ENERGY_TOLERANCE`] times the Gershgorin radius where
     /// [`Self::energy_excluded`] proves it, else None. Worked out once (the
     /// operator is fixed for the solver's life).
-    fn energy_bound(&mut self) -> Option<f64> {
-        if self.energy.is_none() {
+    fn energy_bound(&self) -> Option<f64> {
+        *self.energy.get_or_init(|| {
             let (scaled, free) = self.scaled_operator();
             let (_, radius) = spectrum::gershgorin(&self.ops.neighbours, &scaled, &free);
             let delta = ENERGY_TOLERANCE * radius;
-            let proven = radius.is_finite() && self.energy_excluded(delta);
-            self.energy = Some(proven.then_some(delta));
-        }
-        self.energy.flatten()
+            (radius.is_finite() && self.energy_excluded(delta)).then_some(delta)
+        })
     }
 
     /// How the last implicit step solved `I - c A` (see
@@ -907,7 +905,7 @@ impl HeatSolver {
         if !radius.is_finite() {
             return false;
         }
-        real <= 1e-12 * radius || self.energy_excluded(ENERGY_TOLERANCE * radius)
+        real <= 1e-12 * radius || self.energy_bound().is_some()
     }
 
     /// Whether the energy `E = sum_i m_i T_i^2` (free particles, `m_i = rho_i
