@@ -18,8 +18,9 @@
 //! (a ghost of j at (-r_j, z_j), T even in r), so axis neighbourhoods are full.
 //!
 //! Exact for quartics wherever the fit is well posed, so fourth order on
-//! lattices (symmetric neighbourhoods cancel the fifth-order term) and third
-//! order on irregular clouds. The fit needs a well-spread neighbourhood: in
+//! lattices (symmetric neighbourhoods cancel the fifth-order term; 4.00
+//! measured, rust/tests/quartic.rs) and third order expected on irregular
+//! clouds (the fifth-order term no longer cancels; not measured here). The fit needs a well-spread neighbourhood: in
 //! 2D h >= 1.6 dx (support 3.2 dx, ~37 neighbours); below that the fits are
 //! refused (h <= 1.4 dx), or those kept are too few for fourth order (see
 //! [`MIN_POINTS`]).
