@@ -97,10 +97,10 @@ fn weights_into<const D: usize>(
     slots.clear();
     offs.clear();
     let self_slot = nb.neighbours.iter().position(|&j| j as usize == i).unwrap_or(0);
-    for (slot, s) in fitted_offsets(i, nb, axi) {
+    for_each_fitted_offset(i, nb, axi, |slot, s| {
         slots.push(slot);
         offs.extend_from_slice(&s);
-    }
+    });
     out.fill(0.0);
     let n = slots.len();
     if n == 0 {
@@ -184,35 +184,39 @@ fn weights_into<const D: usize>(
     residual / scale
 }
 
-/// Particle i's neighbours as scaled offsets `s = (x_j - x_i) / h_i` with
-/// their neighbour slots, i itself and points coincident with it left out;
-/// with `axi`, each neighbour j with r_j > 0 (i included) followed by its
-/// ghost at (-r_j, z_j) where that lies within the support (|s| <= 2). The
-/// fits of this module and of [`crate::quartic`] take these points.
-pub fn fitted_offsets<'a, const D: usize>(
+/// Call `visit(slot, s)` for particle i's neighbours as scaled offsets
+/// `s = (x_j - x_i) / h_i` with their neighbour slots, i itself and points
+/// coincident with it left out; with `axi`, each neighbour j with r_j > 0
+/// (i included) followed by its ghost at (-r_j, z_j) where that lies within
+/// the support (|s| <= 2). The fits of this module and of [`crate::quartic`]
+/// take these points (a callback, not an iterator: it inlines into the fits'
+/// loops).
+#[inline(always)]
+pub fn for_each_fitted_offset<const D: usize>(
     i: usize,
-    nb: &'a Neighbourhood<'a, D>,
+    nb: &Neighbourhood<'_, D>,
     axi: bool,
-) -> impl Iterator<Item = (usize, [f64; D])> + 'a {
+    mut visit: impl FnMut(usize, [f64; D]),
+) {
     let h = nb.h;
-    nb.neighbours.iter().enumerate().flat_map(move |(slot, &j)| {
+    for (slot, &j) in nb.neighbours.iter().enumerate() {
         let xj = &nb.points[j as usize];
         let mut s = [0.0; D];
         for a in 0..D {
             s[a] = (xj[a] - nb.xi[a]) / h;
         }
         // coincident points exchange nothing
-        let real = (j as usize != i && s.iter().any(|&x| x != 0.0)).then_some((slot, s));
-        let ghost = (axi && xj[0] > 0.0)
-            .then(|| {
-                let mut g = s;
-                g[0] = (-xj[0] - nb.xi[0]) / h;
-                g
-            })
-            .filter(|g| g.iter().map(|x| x * x).sum::<f64>() <= 4.0)
-            .map(|g| (slot, g));
-        real.into_iter().chain(ghost)
-    })
+        if j as usize != i && s.iter().any(|&x| x != 0.0) {
+            visit(slot, s);
+        }
+        if axi && xj[0] > 0.0 {
+            let mut g = s;
+            g[0] = (-xj[0] - nb.xi[0]) / h;
+            if g.iter().map(|x| x * x).sum::<f64>() <= 4.0 {
+                visit(slot, g);
+            }
+        }
+    }
 }
 
 /// Solve `min sum_j w_j^2 / d_j  s.t.  A w = b, w >= 0` through its dual:

@@ -41,7 +41,7 @@ use std::cell::RefCell;
 use crate::kernel::Kernel;
 use crate::moments::Neighbourhood;
 use crate::operators::{Geometry, AXIS_TOLERANCE};
-use crate::positive::fitted_offsets;
+use crate::positive::for_each_fitted_offset;
 use crate::scratch;
 
 /// Smallest accepted Cholesky pivot of the normal matrix, relative to its
@@ -254,29 +254,42 @@ fn fit<const D: usize, const M: usize>(
                 pw[a][p] = pw[a][p - 1] * s[a];
             }
         }
-        for e in &exps {
-            let mut v = 1.0;
+        let mut mono = [0.0; M];
+        for (v, e) in mono.iter_mut().zip(&exps) {
+            *v = 1.0;
             for a in 0..D {
-                v *= pw[a][e[a]];
+                *v *= pw[a][e[a]];
             }
-            rows.push(v);
         }
+        rows.extend_from_slice(&mono);
         // moments run by run: contiguous, independent sums
         let last = &pw[D - 1];
-        for run in runs.iter() {
-            let mut wp = w;
-            for a in 0..D - 1 {
-                wp *= pw[a][run.prefix[a]];
+        if D == 2 {
+            // the runs of 2D at constant bounds (prefix p, length 9 - p), unrolled
+            let mut start = 0;
+            for p in 0..=2 * DEGREE as usize {
+                let wp = w * pw[0][p];
+                let len = 2 * DEGREE as usize + 1 - p;
+                let out = &mut moments[start..start + len];
+                for (m, q) in out.iter_mut().zip(&last[..len]) {
+                    *m += wp * q;
+                }
+                start += len;
             }
-            let out = &mut moments[run.start..run.start + run.len];
-            for (m, p) in out.iter_mut().zip(last) {
-                *m += wp * p;
+        } else {
+            for run in runs.iter() {
+                let mut wp = w;
+                for a in 0..D - 1 {
+                    wp *= pw[a][run.prefix[a]];
+                }
+                let out = &mut moments[run.start..run.start + run.len];
+                for (m, p) in out.iter_mut().zip(last) {
+                    *m += wp * p;
+                }
             }
         }
     };
-    for (slot, s) in fitted_offsets(i, nb, axi) {
-        push(slot, s);
-    }
+    for_each_fitted_offset(i, nb, axi, &mut push);
     let self_slot = nb.neighbours.iter().position(|&j| j as usize == i);
     let Some(self_slot) = self_slot else {
         return false;
