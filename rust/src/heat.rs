@@ -743,7 +743,9 @@ impl HeatSolver {
             let mut ax = x[i];
             if !self.fixed[i] {
                 let s = c / (self.rho[i] * self.cp[i]);
-                let lx: f64 = (off[i]..off[i + 1]).map(|k| w[k] * x[idx[k] as usize]).sum();
+                let lx: f64 = (off[i]..off[i + 1])
+                    .map(|k| w[k] * x[idx[k] as usize])
+                    .sum();
                 ax -= s * lx;
             }
             res += (b[i] - ax) * (b[i] - ax);
@@ -1088,7 +1090,11 @@ mod tests {
             assert!(s.energy_excluded(0.0), "{geometry:?}");
             assert!(s.growth_excluded(), "{geometry:?}");
             let spectrum = s.check_stability(1.6 / 12.0, 2).unwrap();
-            assert!(spectrum.max_real < 0.0, "{geometry:?}: {}", spectrum.max_real);
+            assert!(
+                spectrum.max_real < 0.0,
+                "{geometry:?}: {}",
+                spectrum.max_real
+            );
         }
         // the M-matrix default passes it too
         assert!(lattice_solver(9).energy_excluded(0.0));

@@ -71,7 +71,9 @@ pub fn laplacian_weights<const D: usize>(
     geometry: Geometry,
     out: &mut [f64],
 ) -> f64 {
-    scratch::with(&SCRATCH, |s| weights_into::<D>(kernel, i, nb, geometry, out, s))
+    scratch::with(&SCRATCH, |s| {
+        weights_into::<D>(kernel, i, nb, geometry, out, s)
+    })
 }
 
 fn weights_into<const D: usize>(
@@ -96,7 +98,11 @@ fn weights_into<const D: usize>(
     } = scratch;
     slots.clear();
     offs.clear();
-    let self_slot = nb.neighbours.iter().position(|&j| j as usize == i).unwrap_or(0);
+    let self_slot = nb
+        .neighbours
+        .iter()
+        .position(|&j| j as usize == i)
+        .unwrap_or(0);
     for_each_fitted_offset(i, nb, axi, |slot, s| {
         slots.push(slot);
         offs.extend_from_slice(&s);

@@ -156,7 +156,10 @@ fn products(exponents: &[u32], dim: usize) -> (Vec<Run>, Vec<usize>) {
         let (head, last) = e.split_at(dim - 1);
         let mut p = [0usize; 2];
         p[..dim - 1].copy_from_slice(head);
-        let run = runs.iter().find(|r| r.prefix == p).expect("every prefix has a run");
+        let run = runs
+            .iter()
+            .find(|r| r.prefix == p)
+            .expect("every prefix has a run");
         run.start + last[0]
     };
     let m = exponents.len() / dim;

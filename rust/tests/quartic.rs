@@ -35,7 +35,17 @@ fn planar(c: &[f64; 15], x: f64, y: f64) -> (f64, f64) {
 /// An axisymmetric quartic even in r (r^0, r^2, r^4 times powers of z) with
 /// `f_rr + f_r / r + f_zz` (on the axis `2 f_rr + f_zz`, the same polynomial).
 fn even_in_r(c: &[f64; 9], r: f64, z: f64) -> (f64, f64) {
-    let terms = [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (2, 0), (2, 1), (2, 2), (4, 0)];
+    let terms = [
+        (0, 0),
+        (0, 1),
+        (0, 2),
+        (0, 3),
+        (0, 4),
+        (2, 0),
+        (2, 1),
+        (2, 2),
+        (4, 0),
+    ];
     let (mut f, mut lap) = (0.0, 0.0);
     for (&(a, b), &ck) in terms.iter().zip(c) {
         f += ck * r.powi(a) * z.powi(b);
@@ -126,18 +136,21 @@ fn a_corner_takes_the_m_matrix_row() {
 fn axisymmetric_rows_reproduce_even_quartics_on_and_off_the_axis() {
     let side = 21;
     let dx = 1.0 / (side - 1) as f64;
-    for (name, pts) in [("lattice", lattice(side, dx)), ("jittered", {
-        // jittered, but the axis column kept on the axis (r = 0) and r >= 0
-        let mut p = jittered(side, dx, 0.2, 8);
-        for k in 0..p.len() / 2 {
-            if k % side == 0 {
-                p[2 * k] = 0.0;
-            } else {
-                p[2 * k] = p[2 * k].abs();
+    for (name, pts) in [
+        ("lattice", lattice(side, dx)),
+        ("jittered", {
+            // jittered, but the axis column kept on the axis (r = 0) and r >= 0
+            let mut p = jittered(side, dx, 0.2, 8);
+            for k in 0..p.len() / 2 {
+                if k % side == 0 {
+                    p[2 * k] = 0.0;
+                } else {
+                    p[2 * k] = p[2 * k].abs();
+                }
             }
-        }
-        p
-    })] {
+            p
+        }),
+    ] {
         let h = 1.8 * dx;
         let ops = Stencils::build(
             &pts,
@@ -152,8 +165,9 @@ fn axisymmetric_rows_reproduce_even_quartics_on_and_off_the_axis() {
         .unwrap();
         let n = pts.len() / 2;
         let c = [0.4, -0.8, 1.3, 0.6, -0.5, 1.9, -0.7, 1.1, -1.6];
-        let (f, lap): (Vec<f64>, Vec<f64>) =
-            (0..n).map(|i| even_in_r(&c, pts[2 * i], pts[2 * i + 1])).unzip();
+        let (f, lap): (Vec<f64>, Vec<f64>) = (0..n)
+            .map(|i| even_in_r(&c, pts[2 * i], pts[2 * i + 1]))
+            .unzip();
         // the axis side is mirrored: only r and z away from the free edges
         let (lo, hi) = (-0.1 * dx + 2.0 * h, 1.0 + 0.1 * dx - 2.0 * h);
         let inside = |i: &usize| pts[2 * i] <= hi && (lo..=hi).contains(&pts[2 * i + 1]);
@@ -179,13 +193,18 @@ fn fourth_order_on_a_lattice() {
             .collect();
         let lap: Vec<f64> = f.iter().map(|v| -5.0 * v).collect();
         let (lo, hi) = (0.25, 0.75); // the same region at every resolution
-        let inside = |i: &usize| {
-            (lo..=hi).contains(&pts[2 * i]) && (lo..=hi).contains(&pts[2 * i + 1])
-        };
+        let inside =
+            |i: &usize| (lo..=hi).contains(&pts[2 * i]) && (lo..=hi).contains(&pts[2 * i + 1]);
         let got = ops.laplacian(&f).unwrap();
-        (0..n).filter(inside).map(|i| (got[i] - lap[i]).abs()).fold(0.0, f64::max)
+        (0..n)
+            .filter(inside)
+            .map(|i| (got[i] - lap[i]).abs())
+            .fold(0.0, f64::max)
     };
     let (coarse, fine) = (err(21), err(41));
     let order = (coarse / fine).log2();
-    assert!(order > 3.7, "observed order {order:.2} ({coarse:e} -> {fine:e})");
+    assert!(
+        order > 3.7,
+        "observed order {order:.2} ({coarse:e} -> {fine:e})"
+    );
 }
