@@ -662,6 +662,15 @@ impl HeatSolver {
         (own, others)
     }
 
+    /// Whether every free row of `I - c A` is strictly diagonally dominant.
+    fn dominant(&self, c: f64) -> bool {
+        (0..self.t.len()).filter(|&i| !self.fixed[i]).all(|i| {
+            let s = c / (self.rho[i] * self.cp[i]);
+            let (own, others) = self.row_weights(i);
+            (1.0 - s * own).abs() > s * others
+        })
+    }
+
     /// Factor `I - c A` (free rows; fixed rows are the identity) for the
     /// steps that follow, where every free row is strictly diagonally
     /// dominant (elimination without pivoting is then stable; true of the
@@ -683,11 +692,7 @@ impl HeatSolver {
         }
         let n = self.t.len();
         let bw = self.bandwidth;
-        let dominant = (0..n).filter(|&i| !self.fixed[i]).all(|i| {
-            let s = c / (self.rho[i] * self.cp[i]);
-            let (own, others) = self.row_weights(i);
-            (1.0 - s * own).abs() > s * others
-        });
+        let dominant = self.dominant(c);
         let proven = !dominant && matches!(self.energy_bound(), Some(d) if c * d <= 0.5);
         let nb = &self.ops.neighbours;
         let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
@@ -736,17 +741,13 @@ impl HeatSolver {
         let b: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64 / 7.0).collect();
         let mut x = b.clone();
         f.solve(&mut x);
-        let nb = &self.ops.neighbours;
-        let (off, idx, w) = (nb.offsets(), nb.indices(), &self.ops.weights);
+        let mut lx = vec![0.0; n];
+        crate::sparse::apply(&self.ops.neighbours, &self.ops.weights, &x, &mut lx);
         let (mut res, mut norm) = (0.0, 0.0);
         for i in 0..n {
             let mut ax = x[i];
             if !self.fixed[i] {
-                let s = c / (self.rho[i] * self.cp[i]);
-                let lx: f64 = (off[i]..off[i + 1])
-                    .map(|k| w[k] * x[idx[k] as usize])
-                    .sum();
-                ax -= s * lx;
+                ax -= c / (self.rho[i] * self.cp[i]) * lx[i];
             }
             res += (b[i] - ax) * (b[i] - ax);
             norm += b[i] * b[i];
@@ -1108,12 +1109,7 @@ mod tests {
             let dx2 = 1.0 / 256.0;
             // c = 4 dx^2 (rho >= 1): quartic rows are no longer dominant
             let c = 4.0 * dx2;
-            let dominant = (0..n).filter(|&i| !s.fixed[i]).all(|i| {
-                let k = c / (s.rho[i] * s.cp[i]);
-                let (own, others) = s.row_weights(i);
-                (1.0 - k * own).abs() > k * others
-            });
-            assert!(!dominant, "{geometry:?}");
+            assert!(!s.dominant(c), "{geometry:?}");
             s.factor_implicit(c);
             let Some((_, Some(lu @ Factor::Banded(_)))) = &s.direct else {
                 panic!("{geometry:?}: the proven system should be factored");

@@ -98,15 +98,11 @@ fn weights_into<const D: usize>(
     } = scratch;
     slots.clear();
     offs.clear();
-    let self_slot = nb
-        .neighbours
-        .iter()
-        .position(|&j| j as usize == i)
-        .unwrap_or(0);
-    for_each_fitted_offset(i, nb, axi, |slot, s| {
+    let self_slot = for_each_fitted_offset(i, nb, axi, |slot, s| {
         slots.push(slot);
         offs.extend_from_slice(&s);
-    });
+    })
+    .unwrap_or(0);
     out.fill(0.0);
     let n = slots.len();
     if n == 0 {
@@ -194,26 +190,28 @@ fn weights_into<const D: usize>(
 /// `s = (x_j - x_i) / h_i` with their neighbour slots, i itself and points
 /// coincident with it left out; with `axi`, each neighbour j with r_j > 0
 /// (i included) followed by its ghost at (-r_j, z_j) where that lies within
-/// the support (|s| <= 2). The fits of this module and of [`crate::quartic`]
-/// take these points (a callback, not an iterator: it inlines into the fits'
-/// loops).
+/// the support (|s| <= 2). Returns i's own slot (None if i is not among its
+/// neighbours). The fits of this module and of [`crate::quartic`] take these
+/// points (a callback, not an iterator: it inlines into the fits' loops).
 #[inline(always)]
 pub fn for_each_fitted_offset<const D: usize>(
     i: usize,
     nb: &Neighbourhood<'_, D>,
     axi: bool,
     mut visit: impl FnMut(usize, [f64; D]),
-) {
+) -> Option<usize> {
     let h = nb.h;
+    let mut self_slot = None;
     for (slot, &j) in nb.neighbours.iter().enumerate() {
         let xj = &nb.points[j as usize];
         let mut s = [0.0; D];
         for a in 0..D {
             s[a] = (xj[a] - nb.xi[a]) / h;
         }
-        // coincident points exchange nothing
-        if j as usize != i && s.iter().any(|&x| x != 0.0) {
-            visit(slot, s);
+        if j as usize == i {
+            self_slot = Some(slot);
+        } else if s.iter().any(|&x| x != 0.0) {
+            visit(slot, s); // coincident points exchange nothing
         }
         if axi && xj[0] > 0.0 {
             let mut g = s;
@@ -223,6 +221,7 @@ pub fn for_each_fitted_offset<const D: usize>(
             }
         }
     }
+    self_slot
 }
 
 /// Solve `min sum_j w_j^2 / d_j  s.t.  A w = b, w >= 0` through its dual:

@@ -61,14 +61,14 @@ pub const MAX_OFF_RATIO: f64 = 1.5;
 const MIN_POINTS: (usize, usize) = (3, 2);
 
 /// Highest total degree of the fit.
-const DEGREE: u32 = 4;
+const DEGREE: usize = 4;
 
 /// Per-thread buffers, reused from particle to particle.
 #[derive(Default)]
 struct Scratch {
-    /// exponents of the monomials, D per monomial (the same for every particle of a dimension)
-    exponents: Vec<u32>,
-    dim: usize,
+    /// exponents of the monomials, D per monomial (the same for every
+    /// particle of a dimension; its length, M D, tells which D)
+    exponents: Vec<usize>,
     /// every exponent vector of total degree <= 2 DEGREE in lexicographic
     /// order, as runs of the last exponent (0..len) after a prefix of the
     /// others: the moments sum_j W_j s_j^e are accumulated run by run
@@ -100,14 +100,14 @@ thread_local! {
 
 /// Exponents of every monomial of total degree 1..=DEGREE in `dim` variables,
 /// `dim` per monomial, by increasing degree.
-fn exponents(dim: usize) -> Vec<u32> {
+fn exponents(dim: usize) -> Vec<usize> {
     let mut out = Vec::new();
-    let mut e = vec![0u32; dim];
+    let mut e = vec![0usize; dim];
     // all exponent vectors with entries <= DEGREE, in odometer order, kept by degree
     for degree in 1..=DEGREE {
         e.iter_mut().for_each(|x| *x = 0);
         loop {
-            if e.iter().sum::<u32>() == degree {
+            if e.iter().sum::<usize>() == degree {
                 out.extend_from_slice(&e);
             }
             // next vector
@@ -135,8 +135,8 @@ fn exponents(dim: usize) -> Vec<u32> {
 /// degree <= 2 DEGREE (lexicographic, the last variable innermost), and the
 /// index among them of each product of two monomials of `exponents`
 /// (row-major, m x m).
-fn products(exponents: &[u32], dim: usize) -> (Vec<Run>, Vec<usize>) {
-    let top = 2 * DEGREE as usize;
+fn products(exponents: &[usize], dim: usize) -> (Vec<Run>, Vec<usize>) {
+    let top = 2 * DEGREE;
     let mut runs = Vec::new();
     let mut start = 0;
     // prefixes of the first dim - 1 exponents (none in 1D), lexicographic
@@ -166,7 +166,7 @@ fn products(exponents: &[u32], dim: usize) -> (Vec<Run>, Vec<usize>) {
     let mut pair = Vec::with_capacity(m * m);
     for a in exponents.chunks_exact(dim) {
         for b in exponents.chunks_exact(dim) {
-            let e: Vec<usize> = a.iter().zip(b).map(|(x, y)| (x + y) as usize).collect();
+            let e: Vec<usize> = a.iter().zip(b).map(|(x, y)| x + y).collect();
             pair.push(index(&e));
         }
     }
@@ -209,9 +209,8 @@ fn fit<const D: usize, const M: usize>(
     let axi = geometry == Geometry::Axisymmetric && D == 2;
     let r_i = nb.xi[0];
     let on_axis = axi && r_i <= AXIS_TOLERANCE * h;
-    if scratch.dim != D || scratch.exponents.len() != M * D {
+    if scratch.exponents.len() != M * D {
         scratch.exponents = exponents(D);
-        scratch.dim = D;
         if scratch.exponents.len() != M * D {
             return false; // not reached: M is the count for D
         }
@@ -231,9 +230,7 @@ fn fit<const D: usize, const M: usize>(
     moments.resize(runs.last().map_or(0, |r| r.start + r.len), 0.0);
     let mut exps = [[0usize; D]; M];
     for (e, c) in exps.iter_mut().zip(exponents.chunks_exact(D)) {
-        for a in 0..D {
-            e[a] = c[a] as usize;
-        }
+        e.copy_from_slice(c);
     }
     slots.clear();
     weights.clear();
@@ -251,9 +248,9 @@ fn fit<const D: usize, const M: usize>(
         slots.push(slot);
         weights.push(w);
         // powers s_a^0..=s_a^(2 DEGREE), then each monomial as their product
-        let mut pw = [[1.0; 2 * DEGREE as usize + 1]; D];
+        let mut pw = [[1.0; 2 * DEGREE + 1]; D];
         for a in 0..D {
-            for p in 1..=2 * DEGREE as usize {
+            for p in 1..=2 * DEGREE {
                 pw[a][p] = pw[a][p - 1] * s[a];
             }
         }
@@ -267,34 +264,18 @@ fn fit<const D: usize, const M: usize>(
         rows.extend_from_slice(&mono);
         // moments run by run: contiguous, independent sums
         let last = &pw[D - 1];
-        if D == 2 {
-            // the runs of 2D at constant bounds (prefix p, length 9 - p), unrolled
-            let mut start = 0;
-            for p in 0..=2 * DEGREE as usize {
-                let wp = w * pw[0][p];
-                let len = 2 * DEGREE as usize + 1 - p;
-                let out = &mut moments[start..start + len];
-                for (m, q) in out.iter_mut().zip(&last[..len]) {
-                    *m += wp * q;
-                }
-                start += len;
+        for run in runs.iter() {
+            let mut wp = w;
+            for a in 0..D - 1 {
+                wp *= pw[a][run.prefix[a]];
             }
-        } else {
-            for run in runs.iter() {
-                let mut wp = w;
-                for a in 0..D - 1 {
-                    wp *= pw[a][run.prefix[a]];
-                }
-                let out = &mut moments[run.start..run.start + run.len];
-                for (m, p) in out.iter_mut().zip(last) {
-                    *m += wp * p;
-                }
+            let out = &mut moments[run.start..run.start + run.len];
+            for (m, p) in out.iter_mut().zip(last) {
+                *m += wp * p;
             }
         }
     };
-    for_each_fitted_offset(i, nb, axi, &mut push);
-    let self_slot = nb.neighbours.iter().position(|&j| j as usize == i);
-    let Some(self_slot) = self_slot else {
+    let Some(self_slot) = for_each_fitted_offset(i, nb, axi, &mut push) else {
         return false;
     };
     if MIN_POINTS.1 * slots.len() < MIN_POINTS.0 * M {
