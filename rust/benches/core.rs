@@ -34,6 +34,16 @@ fn main() {
             pts.push(j as f64 * dx);
         }
     }
+    if std::env::args().any(|a| a == "jitter") {
+        // a jittered lattice (+-0.3 dx), to see the branchy costs a lattice hides
+        let mut state = 12345u64;
+        for x in pts.iter_mut() {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            *x += 0.6 * dx * ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+        }
+    }
     let n = side * side;
     let h = [1.2 * dx];
     let f: Vec<f64> = (0..n).map(|i| (pts[2 * i] * 3.0).sin()).collect();
@@ -52,6 +62,23 @@ fn main() {
             .0
         });
         println!("build(msph laplacian) {:.2e}/s", n as f64 / t);
+        return;
+    }
+    if std::env::args().any(|a| a == "neighbours") {
+        // only the neighbour search, 1 and 2 threads
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let cloud = Cloud::<2>::from_flat(&pts, &h).unwrap();
+            let t = pool.install(|| median(|| timed(|| cloud.neighbours().unwrap()).0));
+            println!("threads {threads}: neighbours {:.2e}/s", n as f64 / t);
+        }
+        return;
+    }
+    if std::env::args().any(|a| a == "lanes") {
+        lane_phases(&pts, h[0]);
         return;
     }
     if std::env::args().any(|a| a == "step") {
@@ -231,3 +258,63 @@ pub fn solve_phases(pts: &[f64], h: f64) {
          {t_lanes:.0} ns four per lane set; a 6x6 LU inverse {t_lu:.0} ns ({acc:.1})"
     );
 }
+
+/// The AVX2 lane solve alone, and with the Laplacian combine (one thread,
+/// minimum of 7, ns per particle).
+#[cfg(target_arch = "x86_64")]
+fn lane_phases(pts: &[f64], h: f64) {
+    use shsph::moments::{self, lanes::LANES, Neighbourhood};
+    let cloud = Cloud::<2>::from_flat(pts, &[h]).unwrap();
+    let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
+    let nbrs = cloud.neighbours().unwrap();
+    let vols = cloud.estimate_volumes(&kernel, &nbrs);
+    let n = cloud.len();
+    #[target_feature(enable = "avx2")]
+    unsafe fn run(
+        kernel: &Kernel,
+        nbs: &[Vec<Neighbourhood<'_, 2>>],
+        combine: bool,
+        out: &mut [f64],
+    ) -> f64 {
+        let mut sc: [moments::Scratch<6>; LANES] = Default::default();
+        let mut acc = 0.0;
+        for g in nbs {
+            let solved = moments::lanes::solve::<shsph::lane::Avx, 2, 6>(kernel, g, 1e8, &mut sc);
+            for (l, r) in solved.iter().enumerate().take(g.len()) {
+                let (c, inv) = r.as_ref().unwrap();
+                if combine {
+                    moments::combined_into(&inv[3], &sc[l].psi, out);
+                    acc += out[0];
+                }
+                acc += c;
+            }
+        }
+        acc
+    }
+    let groups: Vec<Vec<_>> = (0..n)
+        .step_by(LANES)
+        .map(|g| {
+            (g..(g + LANES).min(n))
+                .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
+                .collect()
+        })
+        .collect();
+    let mut out = vec![0.0; 64];
+    let mut best = [f64::INFINITY; 2];
+    let mut acc = 0.0;
+    for _ in 0..7 {
+        for (k, combine) in [false, true].into_iter().enumerate() {
+            let t0 = Instant::now();
+            // SAFETY: AVX2 checked by the caller's CPU (this bench runs on it)
+            acc += unsafe { run(&kernel, &groups, combine, &mut out) };
+            best[k] = best[k].min(t0.elapsed().as_secs_f64() / n as f64 * 1e9);
+        }
+    }
+    println!(
+        "AVX2 lanes, one thread: solve {:.0} ns/particle, solve + combine {:.0} ns ({acc:.1})",
+        best[0], best[1]
+    );
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn lane_phases(_pts: &[f64], _h: f64) {}

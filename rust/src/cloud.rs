@@ -29,7 +29,9 @@ pub(crate) fn collect_indexed<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync +
     if n < PARALLEL_MIN {
         (0..n).map(f).collect()
     } else {
-        (0..n).into_par_iter().map(f).collect()
+        let mut v = crate::memory::with_capacity(n);
+        (0..n).into_par_iter().map(f).collect_into_vec(&mut v);
+        v
     }
 }
 
@@ -129,7 +131,7 @@ impl<const D: usize> Cloud<D> {
     /// density's inverse), in m^D.
     pub fn estimate_volumes(&self, kernel: &Kernel, nbrs: &NeighbourList) -> Vec<f64> {
         let n = self.len();
-        let mut out = vec![0.0; n];
+        let mut out = crate::memory::zeroed(n);
         out.par_chunks_mut(VOLUME_CHUNK)
             .enumerate()
             .for_each(|(c, chunk)| {

@@ -16,6 +16,7 @@ pub mod error;
 pub mod heat;
 pub mod kernel;
 pub mod lane;
+pub mod memory;
 pub mod moments;
 pub mod neighbours;
 pub mod nnls;

@@ -84,7 +84,7 @@ impl NeighbourList {
             firsts.push(nnz);
             nnz += idx.len();
         }
-        let mut offsets = vec![0usize; n + 1];
+        let mut offsets = crate::memory::zeroed::<usize>(n + 1);
         // (destination rows, their counts, the running sum before them) per chunk
         let mut jobs = Vec::with_capacity(chunks.len());
         let mut rest = &mut offsets[1..];
@@ -105,7 +105,7 @@ impl NeighbourList {
         } else {
             jobs.into_par_iter().for_each(fill);
         }
-        let mut indices = vec![0u32; nnz];
+        let mut indices = crate::memory::zeroed::<u32>(nnz);
         let mut pieces = Vec::with_capacity(chunks.len());
         let mut rest = &mut indices[..];
         for (_, idx) in &chunks {
@@ -393,10 +393,18 @@ impl<const D: usize> Grid<D> {
     /// itself), in order.
     #[inline]
     fn scan(&self, p: &[f64; D], i: usize, r2: f64, s: usize, e: usize, out: &mut Vec<u32>) {
+        // branch-free: every candidate is written, the count advances only
+        // for a neighbour (about 40% of candidates on a lattice: a branch
+        // per candidate mispredicted often and held back the search)
+        let start = out.len();
+        out.reserve(e - s);
+        let dst = &mut out.spare_capacity_mut()[..e - s];
+        let mut k = 0;
         for (&j, q) in self.sorted[s..e].iter().zip(&self.sorted_points[s..e]) {
-            if dist2(p, q) <= r2 || j as usize == i {
-                out.push(j);
-            }
+            dst[k].write(j);
+            k += usize::from((dist2(p, q) <= r2) | (j as usize == i));
         }
+        // SAFETY: the first k spare slots were written just above
+        unsafe { out.set_len(start + k) };
     }
 }
