@@ -220,13 +220,13 @@ pub fn solve_phases(pts: &[f64], h: f64) {
         acc += c + out[0];
     }
     let t_solve = t0.elapsed().as_secs_f64() / n as f64 * 1e9;
-    let mut lanes_scratch: [moments::Scratch<6>; moments::lanes::LANES] = Default::default();
+    let mut lanes_scratch = moments::lanes::LaneScratch::<6, 4>::default();
     let t2 = Instant::now();
     for g in (0..n).step_by(moments::lanes::LANES) {
         let nbs: Vec<_> = (g..(g + moments::lanes::LANES).min(n))
             .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
             .collect();
-        let solved = moments::lanes::solve::<shsph::lane::Portable, 2, 6>(
+        let solved = moments::lanes::solve::<shsph::lane::Portable<4>, 4, 2, 6>(
             &kernel,
             &nbs,
             1e8,
@@ -234,7 +234,10 @@ pub fn solve_phases(pts: &[f64], h: f64) {
         );
         for (l, r) in solved.iter().enumerate().take(nbs.len()) {
             let (c, inv) = r.unwrap();
-            moments::combined_into(&inv[3], &lanes_scratch[l].psi, &mut out);
+            let psi: Vec<[f64; 6]> = (0..nbs[l].neighbours.len())
+                .map(|t| lanes_scratch.at(t, l))
+                .collect();
+            moments::combined_into(&inv[3], &psi, &mut out);
             acc += c + out[0];
         }
     }
@@ -259,60 +262,80 @@ pub fn solve_phases(pts: &[f64], h: f64) {
     );
 }
 
-/// The AVX2 lane solve alone, and with the Laplacian combine (one thread,
-/// minimum of 7, ns per particle).
+/// The AVX2 and AVX-512 lane solves alone, and with the Laplacian combine
+/// (one thread, minimum of 7, ns per particle).
 #[cfg(target_arch = "x86_64")]
 fn lane_phases(pts: &[f64], h: f64) {
-    use shsph::moments::{self, lanes::LANES, Neighbourhood};
+    use shsph::lane::{Avx, Avx512, Lane};
+    use shsph::moments::{self, Neighbourhood};
     let cloud = Cloud::<2>::from_flat(pts, &[h]).unwrap();
     let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
     let nbrs = cloud.neighbours().unwrap();
     let vols = cloud.estimate_volumes(&kernel, &nbrs);
     let n = cloud.len();
-    #[target_feature(enable = "avx2")]
-    unsafe fn run(
+    #[inline(always)]
+    fn run<L: Lane<W>, const W: usize>(
         kernel: &Kernel,
-        nbs: &[Vec<Neighbourhood<'_, 2>>],
+        nbs: &[Neighbourhood<'_, 2>],
         combine: bool,
         out: &mut [f64],
     ) -> f64 {
-        let mut sc: [moments::Scratch<6>; LANES] = Default::default();
+        let mut sc = moments::lanes::LaneScratch::<6, W>::default();
         let mut acc = 0.0;
-        for g in nbs {
-            let solved = moments::lanes::solve::<shsph::lane::Avx, 2, 6>(kernel, g, 1e8, &mut sc);
+        for g in nbs.chunks(W) {
+            let solved = moments::lanes::solve::<L, W, 2, 6>(kernel, g, 1e8, &mut sc);
+            let mut rows = [[0.0; W]; 6];
             for (l, r) in solved.iter().enumerate().take(g.len()) {
                 let (c, inv) = r.as_ref().unwrap();
-                if combine {
-                    moments::combined_into(&inv[3], &sc[l].psi, out);
-                    acc += out[0];
+                for k in 0..6 {
+                    rows[k][l] = inv[3][k];
                 }
                 acc += c;
+            }
+            if combine {
+                moments::lanes::combine::<L, W, 6>(&rows, &sc, |t, v| out[t] = v[0]);
+                acc += out[0];
             }
         }
         acc
     }
-    let groups: Vec<Vec<_>> = (0..n)
-        .step_by(LANES)
-        .map(|g| {
-            (g..(g + LANES).min(n))
-                .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
-                .collect()
-        })
+    #[target_feature(enable = "avx2")]
+    unsafe fn avx2(k: &Kernel, nbs: &[Neighbourhood<'_, 2>], c: bool, out: &mut [f64]) -> f64 {
+        run::<Avx, 4>(k, nbs, c, out)
+    }
+    #[target_feature(enable = "avx512f")]
+    unsafe fn avx512(k: &Kernel, nbs: &[Neighbourhood<'_, 2>], c: bool, out: &mut [f64]) -> f64 {
+        run::<Avx512, 8>(k, nbs, c, out)
+    }
+    let all: Vec<_> = (0..n)
+        .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
         .collect();
+    let wide = std::is_x86_feature_detected!("avx512f");
     let mut out = vec![0.0; 64];
-    let mut best = [f64::INFINITY; 2];
+    let mut best = [f64::INFINITY; 4];
     let mut acc = 0.0;
     for _ in 0..7 {
-        for (k, combine) in [false, true].into_iter().enumerate() {
+        for k in 0..4 {
+            let combine = k % 2 == 1;
+            if k >= 2 && !wide {
+                continue;
+            }
             let t0 = Instant::now();
-            // SAFETY: AVX2 checked by the caller's CPU (this bench runs on it)
-            acc += unsafe { run(&kernel, &groups, combine, &mut out) };
+            // SAFETY: the features are this CPU's (AVX2 assumed, AVX-512F checked)
+            acc += unsafe {
+                if k < 2 {
+                    avx2(&kernel, &all, combine, &mut out)
+                } else {
+                    avx512(&kernel, &all, combine, &mut out)
+                }
+            };
             best[k] = best[k].min(t0.elapsed().as_secs_f64() / n as f64 * 1e9);
         }
     }
     println!(
-        "AVX2 lanes, one thread: solve {:.0} ns/particle, solve + combine {:.0} ns ({acc:.1})",
-        best[0], best[1]
+        "one thread, ns/particle: AVX2 lanes solve {:.0}, + combine {:.0}; AVX-512 lanes solve \
+         {:.0}, + combine {:.0} ({acc:.1})",
+        best[0], best[1], best[2], best[3]
     );
 }
 

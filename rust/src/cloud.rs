@@ -136,11 +136,21 @@ impl<const D: usize> Cloud<D> {
             .enumerate()
             .for_each(|(c, chunk)| {
                 #[cfg(target_arch = "x86_64")]
+                if crate::operators::widest_registers() {
+                    // SAFETY: the CPU has AVX-512F (checked just above)
+                    return unsafe { self.volumes_avx512(kernel, nbrs, c * VOLUME_CHUNK, chunk) };
+                }
+                #[cfg(target_arch = "x86_64")]
                 if crate::operators::wide_registers() {
                     // SAFETY: the CPU has AVX2 (checked just above)
                     return unsafe { self.volumes_avx2(kernel, nbrs, c * VOLUME_CHUNK, chunk) };
                 }
-                self.volumes_into::<crate::lane::Portable>(kernel, nbrs, c * VOLUME_CHUNK, chunk)
+                self.volumes_into::<crate::lane::Portable<4>, 4>(
+                    kernel,
+                    nbrs,
+                    c * VOLUME_CHUNK,
+                    chunk,
+                )
             });
         out
     }
@@ -156,26 +166,40 @@ impl<const D: usize> Cloud<D> {
         first: usize,
         out: &mut [f64],
     ) {
-        self.volumes_into::<crate::lane::Avx>(kernel, nbrs, first, out)
+        self.volumes_into::<crate::lane::Avx, 4>(kernel, nbrs, first, out)
     }
 
-    /// Volumes of particles `first..first + out.len()`, four at a time in the
-    /// lanes of `L`: lane l sums the kernel over its particle's neighbours in
-    /// their order (a lane past its last neighbour adds W = 0 exactly).
-    #[inline(always)]
-    fn volumes_into<L: Lane>(
+    /// [`Cloud::volumes_into`] compiled for AVX-512F, eight particles per
+    /// register (the same bits).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn volumes_avx512(
         &self,
         kernel: &Kernel,
         nbrs: &NeighbourList,
         first: usize,
         out: &mut [f64],
     ) {
-        for (g, group) in out.chunks_mut(4).enumerate() {
-            let i0 = first + 4 * g;
+        self.volumes_into::<crate::lane::Avx512, 8>(kernel, nbrs, first, out)
+    }
+
+    /// Volumes of particles `first..first + out.len()`, `W` at a time in the
+    /// lanes of `L`: lane l sums the kernel over its particle's neighbours in
+    /// their order (a lane past its last neighbour adds W = 0 exactly).
+    #[inline(always)]
+    fn volumes_into<L: Lane<W>, const W: usize>(
+        &self,
+        kernel: &Kernel,
+        nbrs: &NeighbourList,
+        first: usize,
+        out: &mut [f64],
+    ) {
+        for (g, group) in out.chunks_mut(W).enumerate() {
+            let i0 = first + W * g;
             let used = group.len();
-            let mut lists: [&[u32]; 4] = [&[]; 4];
-            let mut xi = [[0.0; D]; 4];
-            let mut hi = [1.0; 4];
+            let mut lists: [&[u32]; W] = [&[]; W];
+            let mut xi = [[0.0; D]; W];
+            let mut hi = [1.0; W];
             for l in 0..used {
                 lists[l] = nbrs.of(i0 + l);
                 xi[l] = self.points[i0 + l];
@@ -184,8 +208,8 @@ impl<const D: usize> Cloud<D> {
             let longest = lists.iter().map(|n| n.len()).max().unwrap_or(0);
             let mut sum = L::splat(0.0);
             for t in 0..longest {
-                let mut q2 = [f64::INFINITY; 4];
-                for l in 0..4 {
+                let mut q2 = [f64::INFINITY; W];
+                for l in 0..W {
                     if let Some(&j) = lists[l].get(t) {
                         let xj = &self.points[j as usize];
                         let mut s = 0.0;
@@ -357,7 +381,7 @@ mod tests {
                 })
                 .collect();
             let mut portable = vec![0.0; n];
-            cloud.volumes_into::<crate::lane::Portable>(&kernel, &nbrs, 0, &mut portable);
+            cloud.volumes_into::<crate::lane::Portable<4>, 4>(&kernel, &nbrs, 0, &mut portable);
             let same = |a: &[f64]| a.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same(&portable), "{kind:?}: portable lanes differ");
             assert!(

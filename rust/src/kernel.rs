@@ -63,11 +63,11 @@ pub fn exp_neg(x: f64) -> f64 {
     p * scale
 }
 
-/// [`exp_neg`] on four lanes: the same operations, so the same bits per lane.
+/// [`exp_neg`] on `W` lanes: the same operations, so the same bits per lane.
 #[inline(always)]
-pub fn exp_neg_lanes<L: Lane>(x: L) -> L {
+pub fn exp_neg_lanes<L: Lane<W>, const W: usize>(x: L) -> L {
     #[inline(always)]
-    fn c<L: Lane>(x: f64) -> L {
+    fn c<L: Lane<W>, const W: usize>(x: f64) -> L {
         L::splat(x)
     }
     let t = x.mul(c(LOG2_E)).add(c(ROUND));
@@ -76,10 +76,10 @@ pub fn exp_neg_lanes<L: Lane>(x: L) -> L {
     let r2 = r.mul(r);
     let r4 = r2.mul(r2);
     #[inline(always)]
-    fn pair<L: Lane>(r: L, a: f64, b: f64) -> L {
+    fn pair<L: Lane<W>, const W: usize>(r: L, a: f64, b: f64) -> L {
         L::splat(a).add(r.mul(L::splat(b)))
     }
-    let p01 = c::<L>(1.0).add(r);
+    let p01 = c::<L, W>(1.0).add(r);
     let p23 = pair(r, 1.0 / 2.0, 1.0 / 6.0);
     let p45 = pair(r, 1.0 / 24.0, 1.0 / 120.0);
     let p67 = pair(r, 1.0 / 720.0, 1.0 / 5040.0);
@@ -237,10 +237,10 @@ impl Kernel {
         }
     }
 
-    /// [`Kernel::radial_q2`] of four squared distances (the same bits per
+    /// [`Kernel::radial_q2`] of `W` squared distances (the same bits per
     /// lane), as lane vectors (f, g, c), for [`crate::moments::lanes`].
     #[inline(always)]
-    pub fn radial_q2_lanes<L: Lane>(&self, q2: L) -> (L, L, L) {
+    pub fn radial_q2_lanes<L: Lane<W>, const W: usize>(&self, q2: L) -> (L, L, L) {
         match self.kind {
             KernelKind::RevisedGaussian => {
                 let support = L::splat(SUPPORT * SUPPORT);
@@ -255,8 +255,8 @@ impl Kernel {
             }
             _ => {
                 let x = q2.to_array();
-                let (mut f, mut g, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
-                for l in 0..4 {
+                let (mut f, mut g, mut c) = ([0.0; W], [0.0; W], [0.0; W]);
+                for l in 0..W {
                     (f[l], g[l], c[l]) = self.radial_q2(x[l]);
                 }
                 (L::from_array(f), L::from_array(g), L::from_array(c))

@@ -1,30 +1,32 @@
-//! Four f64 lanes, one per particle, for [`crate::moments::lanes`]: the same IEEE
-//! operations as scalar Rust on each lane (no fused multiply-add, no
-//! reordering), so a lane's result has the bits of the one-particle code.
+//! `W` f64 lanes, one per particle, for [`crate::moments::lanes`], the volume
+//! estimate and the explicit step: the same IEEE operations as scalar Rust on
+//! each lane (no fused multiply-add, no reordering), so a lane's result has
+//! the bits of the one-particle code, whatever the width.
 //!
-//! Two implementations: [`Portable`] (plain arrays; what any CPU runs) and,
-//! on x86_64, [`Avx`] (one 256-bit register). The compiler does not turn the
-//! portable lane loops into 4-wide instructions by itself (it vectorises
-//! across the dimensions instead), hence the explicit AVX type.
+//! Three implementations: [`Portable`] (plain arrays of any width; what any
+//! CPU runs) and, on x86_64, [`Avx`] (four lanes in one 256-bit register) and
+//! [`Avx512`] (eight lanes in one 512-bit register). The compiler does not
+//! turn the portable lane loops into wide instructions by itself (it
+//! vectorises across the dimensions instead), hence the explicit types.
 
-/// The operations the lane solve needs.
-pub trait Lane: Copy {
+/// The operations the lane code needs, on `W` lanes.
+pub trait Lane<const W: usize>: Copy {
     fn splat(x: f64) -> Self;
-    fn from_array(a: [f64; 4]) -> Self;
-    /// Four consecutive values from `p`.
+    fn from_array(a: [f64; W]) -> Self;
+    /// `W` consecutive values from `p`.
     ///
     /// # Safety
-    /// `p..p + 4` must be readable.
+    /// `p..p + W` must be readable.
     unsafe fn load(p: *const f64) -> Self;
-    /// `[*origin.add(idx[0]), ..., *origin.add(idx[3])]` (plain loads).
+    /// `[*origin.add(idx[0]), ..., *origin.add(idx[W - 1])]` (plain loads).
     ///
     /// # Safety
-    /// `idx..idx + 4` must be readable, each `origin + idx[k]` a readable f64
+    /// `idx..idx + W` must be readable, each `origin + idx[k]` a readable f64
     /// (the pointer arithmetic wraps: `origin` itself may lie outside the
-    /// data), and every `idx[k] < 2^31` (the AVX gather takes signed 32-bit
+    /// data), and every `idx[k] < 2^31` (the AVX gathers take signed 32-bit
     /// offsets).
     unsafe fn gather(origin: *const f64, idx: *const u32) -> Self;
-    fn to_array(self) -> [f64; 4];
+    fn to_array(self) -> [f64; W];
     fn add(self, b: Self) -> Self;
     fn sub(self, b: Self) -> Self;
     fn mul(self, b: Self) -> Self;
@@ -50,9 +52,9 @@ pub trait Lane: Copy {
     fn pow2_neg_from_rounded(t: Self, round: Self) -> Self;
 }
 
-/// Four lanes as a plain array.
+/// `W` lanes as a plain array.
 #[derive(Clone, Copy, Debug)]
-pub struct Portable(pub [f64; 4]);
+pub struct Portable<const W: usize>(pub [f64; W]);
 
 #[inline(always)]
 fn mask(b: bool) -> f64 {
@@ -74,35 +76,30 @@ macro_rules! lanewise {
     }};
 }
 
-impl Lane for Portable {
+impl<const W: usize> Lane<W> for Portable<W> {
     #[inline(always)]
     fn splat(x: f64) -> Self {
-        Portable([x; 4])
+        Portable([x; W])
     }
     #[inline(always)]
-    fn from_array(a: [f64; 4]) -> Self {
+    fn from_array(a: [f64; W]) -> Self {
         Portable(a)
     }
     #[inline(always)]
     unsafe fn load(p: *const f64) -> Self {
         // SAFETY: the caller's
-        Portable(unsafe { std::ptr::read_unaligned(p as *const [f64; 4]) })
+        Portable(unsafe { std::ptr::read_unaligned(p as *const [f64; W]) })
     }
     #[inline(always)]
     unsafe fn gather(origin: *const f64, idx: *const u32) -> Self {
         // SAFETY: the caller's
         unsafe {
-            let i = std::ptr::read_unaligned(idx as *const [u32; 4]);
-            Portable([
-                *origin.wrapping_add(i[0] as usize),
-                *origin.wrapping_add(i[1] as usize),
-                *origin.wrapping_add(i[2] as usize),
-                *origin.wrapping_add(i[3] as usize),
-            ])
+            let i = std::ptr::read_unaligned(idx as *const [u32; W]);
+            Portable(i.map(|k| *origin.wrapping_add(k as usize)))
         }
     }
     #[inline(always)]
-    fn to_array(self) -> [f64; 4] {
+    fn to_array(self) -> [f64; W] {
         self.0
     }
     #[inline(always)]
@@ -174,6 +171,8 @@ impl Lane for Portable {
 
 #[cfg(target_arch = "x86_64")]
 pub use avx::Avx;
+#[cfg(target_arch = "x86_64")]
+pub use avx512::Avx512;
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
@@ -188,7 +187,7 @@ mod avx {
 
     // SAFETY (every block below): an `Avx` exists only inside functions the
     // operators call after `is_x86_feature_detected!("avx2")`.
-    impl Lane for Avx {
+    impl Lane<4> for Avx {
         #[inline(always)]
         fn splat(x: f64) -> Self {
             Avx(unsafe { _mm256_set1_pd(x) })
@@ -280,19 +279,151 @@ mod avx {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Lane;
+    use std::arch::x86_64::*;
+
+    /// Eight lanes in one AVX-512 register. Only for code that runs after a
+    /// successful AVX-512F check and is compiled with `target_feature =
+    /// "avx512f"` (every method is inlined into such a caller). Masks are
+    /// lane vectors (all ones / zero), as on the other types, so the lane
+    /// code is the same; the compares' mask registers are widened to them.
+    #[derive(Clone, Copy, Debug)]
+    pub struct Avx512(__m512d);
+
+    #[inline(always)]
+    fn widen(k: __mmask8) -> Avx512 {
+        // SAFETY: as for every method below
+        Avx512(unsafe { _mm512_castsi512_pd(_mm512_maskz_set1_epi64(k, -1)) })
+    }
+
+    #[inline(always)]
+    fn bits(x: __m512d) -> __m512i {
+        // SAFETY: a bit cast
+        unsafe { _mm512_castpd_si512(x) }
+    }
+
+    // SAFETY (every block below): an `Avx512` exists only inside functions
+    // the operators call after `is_x86_feature_detected!("avx512f")`.
+    impl Lane<8> for Avx512 {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            Avx512(unsafe { _mm512_set1_pd(x) })
+        }
+        #[inline(always)]
+        fn from_array(a: [f64; 8]) -> Self {
+            Avx512(unsafe { _mm512_loadu_pd(a.as_ptr()) })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            // SAFETY: the caller's
+            Avx512(unsafe { _mm512_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn gather(origin: *const f64, idx: *const u32) -> Self {
+            // SAFETY: the caller's (offsets below 2^31, each address readable)
+            Avx512(unsafe {
+                let i = _mm256_loadu_si256(idx as *const __m256i);
+                _mm512_i32gather_pd::<8>(i, origin)
+            })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f64; 8] {
+            let mut a = [0.0; 8];
+            unsafe { _mm512_storeu_pd(a.as_mut_ptr(), self.0) };
+            a
+        }
+        #[inline(always)]
+        fn add(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_add_pd(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn sub(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_sub_pd(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn mul(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_mul_pd(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn div(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_div_pd(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn neg(self) -> Self {
+            let sign = bits(unsafe { _mm512_set1_pd(-0.0) });
+            Avx512(unsafe { _mm512_castsi512_pd(_mm512_xor_si512(bits(self.0), sign)) })
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            Avx512(unsafe { _mm512_abs_pd(self.0) })
+        }
+        #[inline(always)]
+        fn min(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_min_pd(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn max(self, b: Self) -> Self {
+            // vmaxpd returns its second operand when either is NaN
+            Avx512(unsafe { _mm512_max_pd(b.0, self.0) })
+        }
+        #[inline(always)]
+        fn gt(self, b: Self) -> Self {
+            widen(unsafe { _mm512_cmp_pd_mask::<_CMP_GT_OQ>(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn eq(self, b: Self) -> Self {
+            widen(unsafe { _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn is_nan(self) -> Self {
+            widen(unsafe { _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(self.0, self.0) })
+        }
+        #[inline(always)]
+        fn select(m: Self, a: Self, b: Self) -> Self {
+            // a lane is chosen by its mask's top bit, as vblendvpd does
+            unsafe {
+                let k = _mm512_movepi64_mask_f(bits(m.0));
+                Avx512(_mm512_mask_blend_pd(k, b.0, a.0))
+            }
+        }
+        #[inline(always)]
+        fn or(self, b: Self) -> Self {
+            Avx512(unsafe { _mm512_castsi512_pd(_mm512_or_si512(bits(self.0), bits(b.0))) })
+        }
+        #[inline(always)]
+        fn pow2_neg_from_rounded(t: Self, round: Self) -> Self {
+            unsafe {
+                let k = _mm512_sub_epi64(bits(t.0), bits(round.0));
+                let e = _mm512_sub_epi64(_mm512_set1_epi64(1023), k);
+                Avx512(_mm512_castsi512_pd(_mm512_slli_epi64::<52>(e)))
+            }
+        }
+    }
+
+    /// The sign bits of eight 64-bit lanes as a mask (AVX-512F only: a
+    /// signed compare with zero; `vpmovq2m` would need AVX-512DQ).
+    #[inline(always)]
+    unsafe fn _mm512_movepi64_mask_f(x: __m512i) -> __mmask8 {
+        // SAFETY: the caller's (AVX-512F)
+        unsafe { _mm512_cmplt_epi64_mask(x, _mm512_setzero_si512()) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// load and gather read what plain indexing reads, on both lane types;
+    /// load and gather read what plain indexing reads, on every lane type;
     /// the gather's origin may lie before the data (a block's base row).
-    fn check<L: Lane>() {
+    fn check<L: Lane<W>, const W: usize>() {
         let data: Vec<f64> = (0..64).map(|k| (k as f64).sqrt() - 3.0).collect();
-        let idx: [u32; 4] = [40, 17, 63, 17];
+        let idx: [u32; W] = std::array::from_fn(|k| [40, 17, 63, 17, 0, 5, 62, 33][k % 8]);
         // rows base.. of a field held from data[0]: row j at origin + j
         let base = 10u32;
         let rows = idx.map(|j| j + base);
-        // SAFETY: data[10..14] exists; origin + rows[k] = data + idx[k], in range
+        // SAFETY: data[10..10 + W] exists; origin + rows[k] = data + idx[k], in range
         let (l, g) = unsafe {
             let origin = data.as_ptr().wrapping_sub(base as usize);
             (
@@ -300,21 +431,117 @@ mod tests {
                 L::gather(origin, rows.as_ptr()),
             )
         };
-        assert_eq!(l.to_array(), [data[10], data[11], data[12], data[13]]);
+        assert_eq!(l.to_array(), std::array::from_fn(|k| data[10 + k]));
         assert_eq!(g.to_array(), idx.map(|j| data[j as usize]));
+    }
+
+    /// Every operation of `L` on awkward operands (signed zeros, infinities,
+    /// NaN, subnormals), as bits: a SIMD type must give the portable bits.
+    fn ops<L: Lane<W>, const W: usize>(a: [f64; W], b: [f64; W]) -> Vec<u64> {
+        let (x, y) = (L::from_array(a), L::from_array(b));
+        let m = x.gt(y);
+        let round = 1.5 * 2f64.powi(52);
+        let t = L::from_array(std::array::from_fn(|k| round + (k as f64) - 3.0));
+        let results = [
+            x.add(y),
+            x.sub(y),
+            x.mul(y),
+            x.div(y),
+            x.neg(),
+            x.abs(),
+            // min for non-NaN operands, max with a non-NaN self (their contracts)
+            L::select(
+                x.is_nan().or(y.is_nan()),
+                L::splat(0.0),
+                x.abs().min(y.abs()),
+            ),
+            L::splat(2.0).max(y),
+            m,
+            x.eq(y),
+            x.is_nan(),
+            L::select(m, x, y),
+            L::select(x.eq(y).or(x.is_nan()), y, x),
+            L::pow2_neg_from_rounded(t, L::splat(round)),
+        ];
+        results
+            .iter()
+            .flat_map(|r| r.to_array().map(f64::to_bits))
+            .collect()
+    }
+
+    fn operands<const W: usize>(seed: usize) -> ([f64; W], [f64; W]) {
+        let pool = [
+            0.0,
+            -0.0,
+            1.5,
+            -2.25,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            5e-324,
+            1e300,
+            3.0,
+        ];
+        (
+            std::array::from_fn(|k| pool[(seed + 3 * k) % pool.len()]),
+            std::array::from_fn(|k| pool[(seed * 7 + k) % pool.len()]),
+        )
     }
 
     #[test]
     fn load_and_gather_read_the_plain_values() {
-        check::<Portable>();
+        check::<Portable<4>, 4>();
+        check::<Portable<8>, 8>();
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             #[target_feature(enable = "avx2")]
             unsafe fn avx() {
-                check::<Avx>();
+                check::<Avx, 4>();
             }
             // SAFETY: AVX2 checked above
             unsafe { avx() };
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512() {
+                check::<Avx512, 8>();
+            }
+            // SAFETY: AVX-512F checked above
+            unsafe { avx512() };
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn simd_lanes_give_the_portable_bits_on_awkward_operands() {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx(a: [f64; 4], b: [f64; 4]) -> Vec<u64> {
+            ops::<Avx, 4>(a, b)
+        }
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512(a: [f64; 8], b: [f64; 8]) -> Vec<u64> {
+            ops::<Avx512, 8>(a, b)
+        }
+        for seed in 0..40 {
+            if std::is_x86_feature_detected!("avx2") {
+                let (a, b) = operands::<4>(seed);
+                // SAFETY: AVX2 checked above
+                assert_eq!(
+                    unsafe { avx(a, b) },
+                    ops::<Portable<4>, 4>(a, b),
+                    "{a:?} {b:?}"
+                );
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                let (a, b) = operands::<8>(seed);
+                // SAFETY: AVX-512F checked above
+                assert_eq!(
+                    unsafe { avx512(a, b) },
+                    ops::<Portable<8>, 8>(a, b),
+                    "{a:?} {b:?}"
+                );
+            }
         }
     }
 }

@@ -318,13 +318,22 @@ impl Stencils {
                     skip,
                 };
                 #[cfg(target_arch = "x86_64")]
+                if widest_registers() {
+                    // SAFETY: the CPU has AVX-512F (checked just above)
+                    return unsafe {
+                        chunk.solve_avx512::<M>(w_out, l_out, cond_out, order_out, res_out)
+                    };
+                }
+                #[cfg(target_arch = "x86_64")]
                 if wide_registers() {
                     // SAFETY: the CPU has AVX2 (checked just above)
                     return unsafe {
                         chunk.solve_avx2::<M>(w_out, l_out, cond_out, order_out, res_out)
                     };
                 }
-                chunk.solve::<crate::lane::Portable, M>(w_out, l_out, cond_out, order_out, res_out)
+                chunk.solve::<crate::lane::Portable<LANES>, LANES, M>(
+                    w_out, l_out, cond_out, order_out, res_out,
+                )
             })
             .collect();
         // the first failure in particle order, whatever the thread count
@@ -454,6 +463,20 @@ pub(crate) fn wide_registers() -> bool {
     })
 }
 
+/// True when the build's lane code may use AVX-512F (eight particles per
+/// register): the CPU has it, [`wide_registers`] holds, and the environment
+/// variable `SHSPH_NO_AVX512` is unset (set it to run the AVX2 lanes, e.g. to
+/// compare them; every path gives the same bits).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn widest_registers() -> bool {
+    static WIDEST: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *WIDEST.get_or_init(|| {
+        wide_registers()
+            && std::is_x86_feature_detected!("avx512f")
+            && std::env::var_os("SHSPH_NO_AVX512").is_none()
+    })
+}
+
 /// One parallel work item of the build: particles `first..first + CHUNK`.
 struct Chunk<'a, const D: usize> {
     first: usize,
@@ -485,13 +508,31 @@ impl<const D: usize> Chunk<'_, D> {
     where
         Const<M>: DimMin<Const<M>, Output = Const<M>>,
     {
-        self.solve::<crate::lane::Avx, M>(w_out, l_out, cond_out, order_out, res_out)
+        self.solve::<crate::lane::Avx, 4, M>(w_out, l_out, cond_out, order_out, res_out)
     }
 
-    /// Solve every particle of the chunk, four at a time in the lanes of
+    /// The chunk compiled for AVX-512F, eight particles per register (the
+    /// same bits, as for AVX2).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn solve_avx512<const M: usize>(
+        &self,
+        w_out: &mut [f64],
+        l_out: &mut [f64],
+        cond_out: &mut [f64],
+        order_out: &mut [u8],
+        res_out: &mut [f64],
+    ) -> Result<()>
+    where
+        Const<M>: DimMin<Const<M>, Output = Const<M>>,
+    {
+        self.solve::<crate::lane::Avx512, 8, M>(w_out, l_out, cond_out, order_out, res_out)
+    }
+
+    /// Solve every particle of the chunk, `W` at a time in the lanes of
     /// `L`, and write its stencils and diagnostics.
     #[inline(always)]
-    fn solve<L: crate::lane::Lane, const M: usize>(
+    fn solve<L: crate::lane::Lane<W>, const W: usize, const M: usize>(
         &self,
         w_out: &mut [f64],
         l_out: &mut [f64],
@@ -513,20 +554,22 @@ impl<const D: usize> Chunk<'_, D> {
         // the quartic form falls back to the positive rows: neither needs the MSPH solve
         let positive = options.laplacian_form != LaplacianForm::Msph;
         let quartic = options.laplacian_form == LaplacianForm::Quartic;
-        let solves = options.derivatives || (options.laplacian && !positive);
-        let mut scratch: [moments::Scratch<M>; LANES] = Default::default();
+        let msph_laplacian = options.laplacian && !positive;
+        let solves = options.derivatives || msph_laplacian;
+        let mut scratch = lanes::LaneScratch::<M, W>::default();
         let mut wbuf: Vec<f64> = Vec::new();
         let neighbourhood = |i: usize| Neighbourhood::of(cloud, nbrs, volumes, i);
         let skipped = |i: usize| self.skip.is_some_and(|s| s[i]);
-        // groups of LANES particles, their moment systems solved together
+        let base = nbrs.offsets()[first];
+        // groups of W particles, their moment systems solved together
         // (each lane has the bits of the one-particle solve)
-        for group in (first..end).step_by(LANES) {
-            let size = (end - group).min(LANES);
-            let nbs: [Neighbourhood<'_, D>; LANES] =
+        for group in (first..end).step_by(W) {
+            let size = (end - group).min(W);
+            let nbs: [Neighbourhood<'_, D>; W] =
                 std::array::from_fn(|l| neighbourhood(group + l.min(size - 1)));
             // (no closure here: it would not be compiled for the caller's AVX2)
             let solved = if solves && (group..group + size).any(|i| !skipped(i)) {
-                Some(lanes::solve::<L, D, M>(
+                Some(lanes::solve::<L, W, D, M>(
                     kernel,
                     &nbs[..size],
                     options.max_condition,
@@ -535,6 +578,11 @@ impl<const D: usize> Chunk<'_, D> {
             } else {
                 None
             };
+            // the lanes whose solve is used, and the inverse rows their
+            // stencils combine (the Laplacian's; every derivative's)
+            let mut solved_lanes = [false; W];
+            let mut lap_rows = [[0.0; W]; M];
+            let mut inv_rows = [[[0.0; W]; M]; M];
             for (l, nb) in nbs.iter().enumerate().take(size) {
                 let i = group + l;
                 let k = i - first;
@@ -545,38 +593,52 @@ impl<const D: usize> Chunk<'_, D> {
                     continue;
                 }
                 let count = nb.neighbours.len();
-                let row = nbrs.offsets()[i] - nbrs.offsets()[first];
-                let w_i = if options.derivatives {
-                    &mut w_out[row * M..(row + count) * M]
-                } else {
-                    // scratch for the fallbacks only, which zero it first
-                    if wbuf.len() < count * M {
-                        wbuf.resize(count * M, 0.0);
-                    }
-                    &mut wbuf[..count * M]
-                };
+                let row = nbrs.offsets()[i] - base;
                 let l_i: &mut [f64] = if options.laplacian {
                     &mut l_out[row..row + count]
                 } else {
                     &mut []
                 };
-                if let Some(solved) = &solved {
-                    let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
-                    let (c_i, o_i) = finish_particle::<D, M>(
-                        kernel,
-                        nb,
-                        options,
-                        i,
-                        w_i,
-                        msph_lap,
-                        &scratch[l].psi,
-                        solved[l],
-                    )?;
-                    cond_out[k] = c_i;
-                    order_out[k] = o_i;
-                } else {
-                    cond_out[k] = f64::NAN;
-                    order_out[k] = options.order as u8;
+                match solved.as_ref().map(|s| &s[l]) {
+                    Some(Ok((c_i, inv))) => {
+                        // written below, in lanes
+                        solved_lanes[l] = true;
+                        cond_out[k] = *c_i;
+                        order_out[k] = options.order as u8;
+                        if msph_laplacian {
+                            let c = laplacian_row::<D, M>(options.geometry, nb, inv);
+                            for (dst, x) in lap_rows.iter_mut().zip(c) {
+                                dst[l] = x;
+                            }
+                        }
+                        if options.derivatives {
+                            for (dst, src) in inv_rows.iter_mut().zip(inv) {
+                                for (d, x) in dst.iter_mut().zip(src) {
+                                    d[l] = *x;
+                                }
+                            }
+                        }
+                    }
+                    Some(Err(failure)) => {
+                        let w_i = if options.derivatives {
+                            &mut w_out[row * M..(row + count) * M]
+                        } else {
+                            // scratch for the fallbacks only, which zero it first
+                            if wbuf.len() < count * M {
+                                wbuf.resize(count * M, 0.0);
+                            }
+                            &mut wbuf[..count * M]
+                        };
+                        let msph_lap: &mut [f64] = if positive { &mut [] } else { &mut *l_i };
+                        let (c_i, o_i) =
+                            fall_back::<D, M>(kernel, nb, options, i, w_i, msph_lap, *failure)?;
+                        cond_out[k] = c_i;
+                        order_out[k] = o_i;
+                    }
+                    None => {
+                        cond_out[k] = f64::NAN;
+                        order_out[k] = options.order as u8;
+                    }
                 }
                 if options.laplacian && positive {
                     res_out[k] = if quartic
@@ -588,57 +650,65 @@ impl<const D: usize> Chunk<'_, D> {
                     };
                 }
             }
+            if !solved_lanes.contains(&true) {
+                continue;
+            }
+            // the solved lanes' stencils, one neighbour slot of every lane at a time
+            let rows: [usize; W] =
+                std::array::from_fn(|l| nbrs.offsets()[group + l.min(size - 1)] - base);
+            let counts: [usize; W] = std::array::from_fn(|l| nbs[l].neighbours.len());
+            let used = |t: usize, l: usize| solved_lanes[l] && t < counts[l];
+            if msph_laplacian {
+                lanes::combine::<L, W, M>(&lap_rows, &scratch, |t, v| {
+                    for l in 0..size {
+                        if used(t, l) {
+                            l_out[rows[l] + t] = v[l];
+                        }
+                    }
+                });
+            }
+            if options.derivatives {
+                for (m, c) in inv_rows.iter().enumerate() {
+                    lanes::combine::<L, W, M>(c, &scratch, |t, v| {
+                        for l in 0..size {
+                            if used(t, l) {
+                                w_out[(rows[l] + t) * M + m] = v[l];
+                            }
+                        }
+                    });
+                }
+            }
         }
         Ok(())
     }
 }
 
-/// Particle i from its order-M solve (`solved`, with its `psi_k(s_j) Vt_j`
-/// in `psi`): falling back to lower orders when allowed, write its derivative
-/// weights (`M` per neighbour; only when `options.derivatives`, else `w` is
-/// scratch) and its Laplacian weights (when `options.laplacian`). Returns
-/// (condition number of the requested order, order used).
-#[allow(clippy::too_many_arguments)]
+/// Particle i after its order-M solve failed (`failure`, with the condition
+/// number): an error under the `error` policy, else its weights at a lower
+/// order (`M` per neighbour into `w`, scratch unless `options.derivatives`)
+/// and a zero Laplacian (`lap`, when given). Returns (condition number of
+/// the requested order, order used).
 #[inline(always)]
-fn finish_particle<const D: usize, const M: usize>(
+fn fall_back<const D: usize, const M: usize>(
     kernel: &Kernel,
     nb: &Neighbourhood<'_, D>,
     options: &StencilOptions,
     i: usize,
     w: &mut [f64],
     lap: &mut [f64],
-    psi: &[[f64; M]],
-    solved: lanes::Solved<M>,
-) -> Result<(f64, u8)>
-where
-    Const<M>: DimMin<Const<M>, Output = Const<M>>,
-{
+    (failure, cond): (Failure, f64),
+) -> Result<(f64, u8)> {
     let order = options.order as u8;
-    let cond = match solved {
-        Ok((cond, inv)) => {
-            if options.derivatives {
-                moments::weights_into(&inv, psi, w, M);
-            }
-            if !lap.is_empty() {
-                let c = laplacian_row::<D, M>(options.geometry, nb, &inv);
-                moments::combined_into(&c, psi, lap);
-            }
-            return Ok((cond, order));
-        }
-        Err((failure, c)) => {
-            if options.policy == IllConditionedPolicy::Error {
-                return Err(ill_conditioned(
-                    i,
-                    nb.neighbours.len(),
-                    c,
-                    options,
-                    D,
-                    failure,
-                ));
-            }
-            c
-        }
-    };
+    if options.policy == IllConditionedPolicy::Error {
+        return Err(ill_conditioned(
+            i,
+            nb.neighbours.len(),
+            cond,
+            options,
+            D,
+            failure,
+        ));
+    }
     // fallback: the Hessian (and so the Laplacian) is zero at lower orders
     lap.fill(0.0);
     w.fill(0.0);

@@ -82,7 +82,7 @@ fn row(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
 /// products of neighbours k, k + 4, ..., exactly as the scalar loop does, so
 /// the bits are the same for any `L`).
 #[inline(always)]
-fn row_lanes<L: Lane>(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
+fn row_lanes<L: Lane<4>>(idx: &[u32], w: &[f64], t: &[f64], base: usize) -> f64 {
     debug_assert!(idx
         .iter()
         .all(|&j| j as usize >= base && (j as usize) < base + t.len()));
@@ -179,7 +179,7 @@ impl<'a> Pass<'a> {
             // index fits the gather's signed 32-bit offsets
             return unsafe { self.run_avx2(t, out, mid, sp) };
         }
-        self.block::<Portable>(t, out, mid, sp)
+        self.block::<Portable<4>>(t, out, mid, sp)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -191,7 +191,7 @@ impl<'a> Pass<'a> {
     /// Row i after one step from `src` (rows `base..`): the arithmetic of
     /// [`HeatSolver::fused_step`] without sources.
     #[inline(always)]
-    fn one<L: Lane>(&self, src: &[f64], base: usize, i: usize) -> f64 {
+    fn one<L: Lane<4>>(&self, src: &[f64], base: usize, i: usize) -> f64 {
         debug_assert!(i < self.n && i >= base && i - base < src.len());
         // SAFETY: i < n (the callers' ranges are clipped to the cloud, and to
         // the span `src` covers); `Pass::new` checked that offsets has n + 1
@@ -224,7 +224,7 @@ impl<'a> Pass<'a> {
     /// it has only just computed. Step k covers the rows within (s - 1 - k)
     /// bandwidths of the block (clipped to the cloud).
     #[inline(always)]
-    fn block<L: Lane>(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
+    fn block<L: Lane<4>>(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
         let (s, bw) = (self.steps, self.bw);
         let lag = bw + SLACK;
         let span = sp.ehi - sp.elo;
@@ -529,7 +529,7 @@ mod tests {
     }
 
     /// One block's pass, on lanes `L`.
-    fn pass_on<L: Lane>(p: &Pass, t: &[f64], sp: &Span) -> (Vec<f64>, bool) {
+    fn pass_on<L: Lane<4>>(p: &Pass, t: &[f64], sp: &Span) -> (Vec<f64>, bool) {
         let mut out = vec![0.0; sp.hi - sp.lo];
         let mut mid = vec![0.0; (p.steps - 1) * (sp.ehi - sp.elo)];
         let ok = p.block::<L>(t, &mut out, &mut mid, sp);
@@ -572,7 +572,7 @@ mod tests {
                     elo: lo.saturating_sub(reach),
                     ehi: (hi + reach).min(n),
                 };
-                let (out, ok) = pass_on::<Portable>(&pass, &t0, &sp);
+                let (out, ok) = pass_on::<Portable<4>>(&pass, &t0, &sp);
                 assert!(ok);
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(
@@ -606,6 +606,6 @@ mod tests {
             elo: 0,
             ehi: n,
         };
-        assert!(!pass_on::<Portable>(&pass, &t0, &sp).1);
+        assert!(!pass_on::<Portable<4>>(&pass, &t0, &sp).1);
     }
 }

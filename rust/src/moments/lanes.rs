@@ -1,4 +1,4 @@
-//! The moment systems of four particles at once, one particle per SIMD lane.
+//! The moment systems of four (or eight) particles at once, one particle per SIMD lane.
 //!
 //! [`super::solve`] assembles and inverts one particle's M x M system; its
 //! cost is mostly latency (the pivot search and the divide of each
@@ -16,35 +16,79 @@
 //! offsets `s = 0`, whose terms are exactly zero and leave its sums unchanged;
 //! pivoting is per lane, by selects, so no lane's choice affects another.
 
-use super::{Failure, Neighbourhood, Scratch};
+use super::{Failure, Neighbourhood};
 use crate::kernel::Kernel;
 use crate::lane::Lane;
 
-/// Particles per group.
+/// Particles per group on the portable and AVX2 paths (the AVX-512 path
+/// takes eight).
 pub const LANES: usize = 4;
 
 /// What [`solve`] returns for one lane (as [`super::solve`] does).
 pub type Solved<const M: usize> = std::result::Result<(f64, [[f64; M]; M]), (Failure, f64)>;
 
-/// Solve up to four particles' order-M systems (`nbs.len()` <= 4) in the
-/// lanes of `L` ([`crate::lane::Portable`] anywhere, [`crate::lane::Avx`]
-/// only on a CPU with AVX2, from code compiled for it). For each particle,
-/// the result [`super::solve`] would return, with its `psi_k(s_j) Vt_j` left
-/// in `scratch[lane].psi`.
+/// The `psi_k(s_j) Vt_j` of a group, lane-major: `psi[t][k][l]` is test
+/// function k at lane l's t-th neighbour (zero past its last one), so a
+/// group's stencils are combined in lanes too ([`combine`]).
+pub struct LaneScratch<const M: usize, const W: usize> {
+    pub psi: Vec<[[f64; W]; M]>,
+}
+
+impl<const M: usize, const W: usize> Default for LaneScratch<M, W> {
+    fn default() -> Self {
+        Self { psi: Vec::new() }
+    }
+}
+
+impl<const M: usize, const W: usize> LaneScratch<M, W> {
+    /// Lane l's psi at its t-th neighbour.
+    #[inline(always)]
+    pub fn at(&self, t: usize, l: usize) -> [f64; M] {
+        std::array::from_fn(|k| self.psi[t][k][l])
+    }
+}
+
+/// `out[t][l] = sum_k c[k][l] psi[t][k][l]` for every neighbour slot t of the
+/// group, through `emit(t, values)`: the stencil of one combination of
+/// inverse rows per lane (the Laplacian's, or one derivative's), with the
+/// bits of [`super::combined_into`] (products summed in k order; the sum
+/// starts from the first product, which is -0.0 + it exactly).
 #[inline(always)]
-pub fn solve<L: Lane, const D: usize, const M: usize>(
+pub fn combine<L: Lane<W>, const W: usize, const M: usize>(
+    c: &[[f64; W]; M],
+    scratch: &LaneScratch<M, W>,
+    mut emit: impl FnMut(usize, [f64; W]),
+) {
+    let c: [L; M] = std::array::from_fn(|k| L::from_array(c[k]));
+    for (t, psi) in scratch.psi.iter().enumerate() {
+        let mut acc = c[0].mul(L::from_array(psi[0]));
+        for k in 1..M {
+            acc = acc.add(c[k].mul(L::from_array(psi[k])));
+        }
+        emit(t, acc.to_array());
+    }
+}
+
+/// Solve up to `W` particles' order-M systems (`nbs.len()` <= W) in the
+/// lanes of `L` ([`crate::lane::Portable`] anywhere, [`crate::lane::Avx`]
+/// (W = 4) and [`crate::lane::Avx512`] (W = 8) only on a CPU with AVX2 /
+/// AVX-512F, from code compiled for it). For each particle,
+/// the result [`super::solve`] would return, with its `psi_k(s_j) Vt_j` left
+/// in `scratch` (lane-major).
+#[inline(always)]
+pub fn solve<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
     kernel: &Kernel,
     nbs: &[Neighbourhood<'_, D>],
     max_condition: f64,
-    scratch: &mut [Scratch<M>; LANES],
-) -> [Solved<M>; LANES] {
-    debug_assert!(nbs.len() <= LANES && !nbs.is_empty());
+    scratch: &mut LaneScratch<M, W>,
+) -> [Solved<M>; W] {
+    debug_assert!(nbs.len() <= W && !nbs.is_empty());
     let used = nbs.len();
     // per-lane constants; unused lanes copy the last particle's and have no neighbours
-    let mut xi = [[0.0; LANES]; D];
-    let mut inv_h = [1.0; LANES];
-    let mut vol_scale = [1.0; LANES];
-    for l in 0..LANES {
+    let mut xi = [[0.0; W]; D];
+    let mut inv_h = [1.0; W];
+    let mut vol_scale = [1.0; W];
+    for l in 0..W {
         let nb = &nbs[l.min(used - 1)];
         for a in 0..D {
             xi[a][l] = nb.xi[a];
@@ -52,14 +96,12 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
         inv_h[l] = 1.0 / nb.h;
         vol_scale[l] = inv_h[l].powi(D as i32);
     }
-    let lanes: [&[u32]; LANES] =
+    let lanes: [&[u32]; W] =
         std::array::from_fn(|l| if l < used { nbs[l].neighbours } else { &[] });
     let count = lanes.map(<[u32]>::len);
     let longest = count.iter().copied().max().unwrap_or(0);
-    for (l, s) in scratch.iter_mut().enumerate() {
-        s.psi.clear();
-        s.psi.resize(count[l], [0.0; M]);
-    }
+    scratch.psi.clear();
+    scratch.psi.resize(longest, [[0.0; W]; M]);
     let points = nbs[0].points;
     let volumes = nbs[0].volumes;
     let zero = L::splat(0.0);
@@ -67,9 +109,9 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
     for t in 0..longest {
         // gather each lane's t-th neighbour: offset (units of h) and scaled
         // volume; a lane with fewer neighbours gets s = 0, v = 0 (zero terms)
-        let mut s = [[0.0; LANES]; D];
-        let mut v = [0.0; LANES];
-        for l in 0..LANES {
+        let mut s = [[0.0; W]; D];
+        let mut v = [0.0; W];
+        for l in 0..W {
             if let Some(&j) = lanes[l].get(t) {
                 let xj = &points[j as usize];
                 for a in 0..D {
@@ -89,34 +131,24 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
             q2 = q2.add(sa.mul(*sa));
         }
         let (f, g, dq) = kernel.radial_q2_lanes(q2);
-        let mut psi = test_functions::<L, D, M>(f, g, dq, &s);
+        let mut psi = test_functions::<L, W, D, M>(f, g, dq, &s);
         for p in psi.iter_mut() {
             *p = p.mul(v);
         }
-        let phi = monomials::<L, D, M>(&s);
+        let phi = monomials::<L, W, D, M>(&s);
         for (row, p) in b.iter_mut().zip(&psi) {
             for (bkl, fl) in row.iter_mut().zip(&phi) {
                 *bkl = bkl.add(p.mul(*fl));
             }
         }
-        let mut psi_a = [[0.0; LANES]; M];
-        for (x, y) in psi_a.iter_mut().zip(psi) {
+        for (x, y) in scratch.psi[t].iter_mut().zip(psi) {
             *x = y.to_array();
-        }
-        let psi = psi_a;
-        for (l, sc) in scratch.iter_mut().enumerate() {
-            if t < count[l] {
-                let out = &mut sc.psi[t];
-                for k in 0..M {
-                    out[k] = psi[k][l];
-                }
-            }
         }
     }
     let norm_b = norm_1(&b).to_array();
     let regular = invert(&mut b).to_array();
     let norm_inv = norm_1(&b).to_array();
-    let mut inv_lanes = [[[0.0; LANES]; M]; M];
+    let mut inv_lanes = [[[0.0; W]; M]; M];
     for (x, y) in inv_lanes.iter_mut().zip(&b) {
         for (xx, yy) in x.iter_mut().zip(y) {
             *xx = yy.to_array();
@@ -150,7 +182,7 @@ pub fn solve<L: Lane, const D: usize, const M: usize>(
 
 /// [`super::monomials`], lane-wise.
 #[inline(always)]
-fn monomials<L: Lane, const D: usize, const M: usize>(s: &[L; D]) -> [L; M] {
+fn monomials<L: Lane<W>, const W: usize, const D: usize, const M: usize>(s: &[L; D]) -> [L; M] {
     let mut phi = [L::splat(0.0); M];
     phi[0] = L::splat(1.0);
     for a in 0..D {
@@ -171,7 +203,7 @@ fn monomials<L: Lane, const D: usize, const M: usize>(s: &[L; D]) -> [L; M] {
 
 /// [`super::test_functions`], lane-wise.
 #[inline(always)]
-fn test_functions<L: Lane, const D: usize, const M: usize>(
+fn test_functions<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
     f: L,
     g: L,
     dq: L,
@@ -197,7 +229,7 @@ fn test_functions<L: Lane, const D: usize, const M: usize>(
 
 /// [`super::norm_1`], lane-wise (NaN propagates).
 #[inline(always)]
-fn norm_1<L: Lane, const M: usize>(a: &[[L; M]; M]) -> L {
+fn norm_1<L: Lane<W>, const W: usize, const M: usize>(a: &[[L; M]; M]) -> L {
     let mut best = L::splat(0.0);
     let mut nan = L::splat(0.0);
     for col in 0..M {
@@ -216,7 +248,7 @@ fn norm_1<L: Lane, const M: usize>(a: &[[L; M]; M]) -> L {
 /// zero or not finite (its matrix is then garbage, where the scalar version
 /// returns None).
 #[inline(always)]
-fn invert<L: Lane, const M: usize>(a: &mut [[L; M]; M]) -> L {
+fn invert<L: Lane<W>, const W: usize, const M: usize>(a: &mut [[L; M]; M]) -> L {
     let mut bad = L::splat(0.0);
     let mut perm = [L::splat(0.0); M];
     for k in 0..M {
@@ -278,7 +310,7 @@ fn invert<L: Lane, const M: usize>(a: &mut [[L; M]; M]) -> L {
 
 #[cfg(test)]
 mod tests {
-    use super::{solve, Solved, LANES};
+    use super::{solve, LaneScratch, Solved};
     use crate::cloud::Cloud;
     use crate::kernel::{Kernel, KernelKind};
     use crate::lane::{Lane, Portable};
@@ -315,7 +347,7 @@ mod tests {
     /// jittered clouds with uneven neighbour counts, a few near-singular
     /// (collinear or clustered) particles, every kernel, 1-3 dimensions and
     /// both orders, for groups of 1 to 4 particles.
-    fn check<L: Lane, const D: usize, const M: usize>(
+    fn check<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
         seed: u64,
         kind: KernelKind,
         max_condition: f64,
@@ -343,14 +375,14 @@ mod tests {
         let nbrs = cloud.neighbours().unwrap();
         let vols = cloud.estimate_volumes(&kernel, &nbrs);
         let nb = |i: usize| Neighbourhood::of(&cloud, &nbrs, &vols, i);
-        let mut lanes_scratch: [Scratch<M>; LANES] = Default::default();
+        let mut lanes_scratch = LaneScratch::<M, W>::default();
         let mut one = Scratch::<M>::default();
         let (mut ok, mut failed) = (0, 0);
         let mut i = 0;
         let mut size = 1;
         while i + size <= n {
             let nbs: Vec<_> = (i..i + size).map(nb).collect();
-            let got = solve::<L, D, M>(&kernel, &nbs, max_condition, &mut lanes_scratch);
+            let got = solve::<L, W, D, M>(&kernel, &nbs, max_condition, &mut lanes_scratch);
             for l in 0..size {
                 let want = moments::solve::<D, M>(&kernel, &nbs[l], max_condition, &mut one);
                 assert!(
@@ -362,24 +394,44 @@ mod tests {
                 );
                 if want.is_ok() {
                     ok += 1;
-                    let (a, b) = (&lanes_scratch[l].psi, &one.psi);
-                    assert_eq!(a.len(), b.len());
-                    assert!(a
+                    // psi: the one-particle solve's bits, then (signed) zeros to
+                    // the group's longest
+                    let b = &one.psi;
+                    assert!(lanes_scratch.psi.len() >= b.len());
+                    for t in 0..lanes_scratch.psi.len() {
+                        let a = lanes_scratch.at(t, l);
+                        match b.get(t) {
+                            Some(p) => {
+                                assert!(a.iter().zip(p).all(|(x, y)| x.to_bits() == y.to_bits()))
+                            }
+                            None => assert!(a.iter().all(|&x| x == 0.0)),
+                        }
+                    }
+                    // the lane combine has the bits of combined_into
+                    let (_, inv) = want.as_ref().unwrap();
+                    let mut c = [[0.0; W]; M];
+                    for k in 0..M {
+                        c[k][l] = inv[M - 1][k];
+                    }
+                    let mut got_w = vec![0.0; lanes_scratch.psi.len()];
+                    super::combine::<L, W, M>(&c, &lanes_scratch, |t, v| got_w[t] = v[l]);
+                    let mut want_w = vec![0.0; b.len()];
+                    moments::combined_into(&inv[M - 1], b, &mut want_w);
+                    assert!(want_w
                         .iter()
-                        .flatten()
-                        .zip(b.iter().flatten())
+                        .zip(&got_w)
                         .all(|(x, y)| x.to_bits() == y.to_bits()));
                 } else {
                     failed += 1;
                 }
             }
             i += size;
-            size = size % LANES + 1;
+            size = size % W + 1;
         }
         (ok, failed)
     }
 
-    fn every_kind_and_order<L: Lane>() {
+    fn every_kind_and_order<L: Lane<W>, const W: usize>() {
         for (seed, kind) in [
             (1, KernelKind::RevisedGaussian),
             (2, KernelKind::CubicSpline),
@@ -387,12 +439,12 @@ mod tests {
         ] {
             for cap in [1e12, 1e3] {
                 let counts = [
-                    check::<L, 1, 2>(seed, kind, cap),
-                    check::<L, 1, 3>(seed, kind, cap),
-                    check::<L, 2, 3>(seed, kind, cap),
-                    check::<L, 2, 6>(seed, kind, cap),
-                    check::<L, 3, 4>(seed, kind, cap),
-                    check::<L, 3, 10>(seed, kind, cap),
+                    check::<L, W, 1, 2>(seed, kind, cap),
+                    check::<L, W, 1, 3>(seed, kind, cap),
+                    check::<L, W, 2, 3>(seed, kind, cap),
+                    check::<L, W, 2, 6>(seed, kind, cap),
+                    check::<L, W, 3, 4>(seed, kind, cap),
+                    check::<L, W, 3, 10>(seed, kind, cap),
                 ];
                 let ok: usize = counts.iter().map(|c| c.0).sum();
                 let failed: usize = counts.iter().map(|c| c.1).sum();
@@ -408,16 +460,27 @@ mod tests {
 
     #[test]
     fn every_lane_has_the_bits_of_the_one_particle_solve() {
-        every_kind_and_order::<Portable>();
+        every_kind_and_order::<Portable<4>, 4>();
+        every_kind_and_order::<Portable<8>, 8>();
     }
 
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn every_avx_lane_has_the_bits_of_the_one_particle_solve() {
         if std::is_x86_feature_detected!("avx2") {
-            every_kind_and_order::<crate::lane::Avx>();
+            every_kind_and_order::<crate::lane::Avx, 4>();
         } else {
             eprintln!("no AVX2 on this CPU: the Avx lanes are not run");
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_avx512_lane_has_the_bits_of_the_one_particle_solve() {
+        if std::is_x86_feature_detected!("avx512f") {
+            every_kind_and_order::<crate::lane::Avx512, 8>();
+        } else {
+            eprintln!("no AVX-512F on this CPU: the Avx512 lanes are not run");
         }
     }
 
@@ -435,8 +498,8 @@ mod tests {
             .iter()
             .map(|&i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
             .collect();
-        let mut sc: [Scratch<6>; LANES] = Default::default();
-        let got = solve::<Portable, 2, 6>(&kernel, &nbs, 1e12, &mut sc);
+        let mut sc = LaneScratch::<6, 4>::default();
+        let got = solve::<Portable<4>, 4, 2, 6>(&kernel, &nbs, 1e12, &mut sc);
         let mut one = Scratch::<6>::default();
         for l in 0..3 {
             let want = moments::solve::<2, 6>(&kernel, &nbs[l], 1e12, &mut one);
