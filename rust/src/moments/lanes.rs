@@ -31,20 +31,43 @@ pub type Solved<const M: usize> = std::result::Result<(f64, [[f64; M]; M]), (Fai
 /// function k at lane l's t-th neighbour (zero past its last one), so a
 /// group's stencils are combined in lanes too ([`combine`]).
 pub struct LaneScratch<const M: usize, const W: usize> {
-    pub psi: Vec<[[f64; W]; M]>,
+    /// the group's slots (`len()`: its longest neighbour list), in a buffer
+    /// kept from group to group (only grown, never zeroed: the solve writes
+    /// every slot it reports)
+    buffer: Vec<[[f64; W]; M]>,
+    len: usize,
 }
 
 impl<const M: usize, const W: usize> Default for LaneScratch<M, W> {
     fn default() -> Self {
-        Self { psi: Vec::new() }
+        Self {
+            buffer: Vec::new(),
+            len: 0,
+        }
     }
 }
 
 impl<const M: usize, const W: usize> LaneScratch<M, W> {
+    /// The group's psi, slot by slot.
+    #[inline(always)]
+    pub fn psi(&self) -> &[[[f64; W]; M]] {
+        &self.buffer[..self.len]
+    }
+
     /// Lane l's psi at its t-th neighbour.
     #[inline(always)]
     pub fn at(&self, t: usize, l: usize) -> [f64; M] {
-        std::array::from_fn(|k| self.psi[t][k][l])
+        std::array::from_fn(|k| self.psi()[t][k][l])
+    }
+
+    /// Room for `len` slots, their old contents left (to be overwritten).
+    #[inline(always)]
+    fn reset(&mut self, len: usize) -> &mut [[[f64; W]; M]] {
+        if self.buffer.len() < len {
+            self.buffer.resize(len, [[0.0; W]; M]);
+        }
+        self.len = len;
+        &mut self.buffer[..len]
     }
 }
 
@@ -60,7 +83,7 @@ pub fn combine<L: Lane<W>, const W: usize, const M: usize>(
     mut emit: impl FnMut(usize, [f64; W]),
 ) {
     let c: [L; M] = std::array::from_fn(|k| L::from_array(c[k]));
-    for (t, psi) in scratch.psi.iter().enumerate() {
+    for (t, psi) in scratch.psi().iter().enumerate() {
         let mut acc = c[0].mul(L::from_array(psi[0]));
         for k in 1..M {
             acc = acc.add(c[k].mul(L::from_array(psi[k])));
@@ -100,8 +123,7 @@ pub fn solve<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
         std::array::from_fn(|l| if l < used { nbs[l].neighbours } else { &[] });
     let count = lanes.map(<[u32]>::len);
     let longest = count.iter().copied().max().unwrap_or(0);
-    scratch.psi.clear();
-    scratch.psi.resize(longest, [[0.0; W]; M]);
+    let psi_out = scratch.reset(longest);
     let points = nbs[0].points;
     let volumes = nbs[0].volumes;
     let zero = L::splat(0.0);
@@ -141,7 +163,7 @@ pub fn solve<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
                 *bkl = bkl.add(p.mul(*fl));
             }
         }
-        for (x, y) in scratch.psi[t].iter_mut().zip(psi) {
+        for (x, y) in psi_out[t].iter_mut().zip(psi) {
             *x = y.to_array();
         }
     }
@@ -397,8 +419,8 @@ mod tests {
                     // psi: the one-particle solve's bits, then (signed) zeros to
                     // the group's longest
                     let b = &one.psi;
-                    assert!(lanes_scratch.psi.len() >= b.len());
-                    for t in 0..lanes_scratch.psi.len() {
+                    assert!(lanes_scratch.psi().len() >= b.len());
+                    for t in 0..lanes_scratch.psi().len() {
                         let a = lanes_scratch.at(t, l);
                         match b.get(t) {
                             Some(p) => {
@@ -413,7 +435,7 @@ mod tests {
                     for k in 0..M {
                         c[k][l] = inv[M - 1][k];
                     }
-                    let mut got_w = vec![0.0; lanes_scratch.psi.len()];
+                    let mut got_w = vec![0.0; lanes_scratch.psi().len()];
                     super::combine::<L, W, M>(&c, &lanes_scratch, |t, v| got_w[t] = v[l]);
                     let mut want_w = vec![0.0; b.len()];
                     moments::combined_into(&inv[M - 1], b, &mut want_w);
