@@ -19,20 +19,49 @@ pub struct Operators {
     pool: Option<Arc<rayon::ThreadPool>>,
 }
 
+/// The rayon pool for an explicit `threads=n` (`None`: the global pool).
+/// Pools of up to twice the machine's cores are kept and shared by every
+/// later call asking for the same count: starting one costs its threads'
+/// creation and, worse, their first builds in cold memory (fresh thread
+/// stacks and allocator arenas: at 1e5 particles a new two-thread pool per
+/// build cost ~20% of the build). Larger pools are made per call and
+/// dropped with their object.
 pub(crate) fn thread_pool(
     threads: Option<usize>,
 ) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static KEPT: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
+    let make = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map(Arc::new)
+            .map_err(|e| CoreError::input("threads", format!("cannot start {n} threads: {e}")))
+    };
     match threads {
         None => Ok(None),
         Some(0) => Err(CoreError::input(
             "threads",
             "value is 0; it must be at least 1",
         )),
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map(|p| Some(Arc::new(p)))
-            .map_err(|e| CoreError::input("threads", format!("cannot start {n} threads: {e}"))),
+        Some(n) => {
+            let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+            if n > 2 * cores {
+                return make(n).map(Some);
+            }
+            // a poisoned lock (a panic elsewhere while held) still holds valid pools
+            let mut kept = KEPT
+                .get_or_init(Default::default)
+                .lock()
+                .unwrap_or_else(|e| e.into_inner());
+            if let Some(p) = kept.get(&n) {
+                return Ok(Some(Arc::clone(p)));
+            }
+            let p = make(n)?;
+            kept.insert(n, Arc::clone(&p));
+            Ok(Some(p))
+        }
     }
 }
 
