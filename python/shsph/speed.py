@@ -96,7 +96,7 @@ def _scale_case(
 
     flat, dx, fixed = _lattice(side)
     n = side * side
-    reps = 1 if n >= 5_000_000 else repeats
+    reps = repeats  # at 1e7 too: one build there varied ~1.5x with the VM's page faults
     h = np.array([H_RATIO * dx])
     one = np.ones(1)
     t0 = 1.0 + np.sin(np.pi * flat[0::2]) * np.sin(np.pi * flat[1::2])

@@ -29,9 +29,7 @@ pub(crate) fn collect_indexed<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync +
     if n < PARALLEL_MIN {
         (0..n).map(f).collect()
     } else {
-        let mut v = crate::memory::with_capacity(n);
-        (0..n).into_par_iter().map(f).collect_into_vec(&mut v);
-        v
+        (0..n).into_par_iter().map(f).collect()
     }
 }
 
@@ -131,7 +129,7 @@ impl<const D: usize> Cloud<D> {
     /// density's inverse), in m^D.
     pub fn estimate_volumes(&self, kernel: &Kernel, nbrs: &NeighbourList) -> Vec<f64> {
         let n = self.len();
-        let mut out = crate::memory::zeroed(n);
+        let mut out = vec![0.0; n];
         out.par_chunks_mut(VOLUME_CHUNK)
             .enumerate()
             .for_each(|(c, chunk)| {

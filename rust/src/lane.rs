@@ -384,7 +384,7 @@ mod avx512 {
         fn select(m: Self, a: Self, b: Self) -> Self {
             // a lane is chosen by its mask's top bit, as vblendvpd does
             unsafe {
-                let k = _mm512_movepi64_mask_f(bits(m.0));
+                let k = sign_mask(bits(m.0));
                 Avx512(_mm512_mask_blend_pd(k, b.0, a.0))
             }
         }
@@ -405,7 +405,7 @@ mod avx512 {
     /// The sign bits of eight 64-bit lanes as a mask (AVX-512F only: a
     /// signed compare with zero; `vpmovq2m` would need AVX-512DQ).
     #[inline(always)]
-    unsafe fn _mm512_movepi64_mask_f(x: __m512i) -> __mmask8 {
+    unsafe fn sign_mask(x: __m512i) -> __mmask8 {
         // SAFETY: the caller's (AVX-512F)
         unsafe { _mm512_cmplt_epi64_mask(x, _mm512_setzero_si512()) }
     }

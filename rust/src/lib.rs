@@ -16,7 +16,6 @@ pub mod error;
 pub mod heat;
 pub mod kernel;
 pub mod lane;
-pub mod memory;
 pub mod moments;
 pub mod neighbours;
 pub mod nnls;

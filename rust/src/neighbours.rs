@@ -84,7 +84,7 @@ impl NeighbourList {
             firsts.push(nnz);
             nnz += idx.len();
         }
-        let mut offsets = crate::memory::zeroed::<usize>(n + 1);
+        let mut offsets = vec![0usize; n + 1];
         // (destination rows, their counts, the running sum before them) per chunk
         let mut jobs = Vec::with_capacity(chunks.len());
         let mut rest = &mut offsets[1..];
@@ -105,7 +105,7 @@ impl NeighbourList {
         } else {
             jobs.into_par_iter().for_each(fill);
         }
-        let mut indices = crate::memory::zeroed::<u32>(nnz);
+        let mut indices = vec![0u32; nnz];
         let mut pieces = Vec::with_capacity(chunks.len());
         let mut rest = &mut indices[..];
         for (_, idx) in &chunks {

@@ -13,7 +13,6 @@ use rayon::prelude::*;
 use crate::cloud::{broadcast_positive, check_field, Cloud};
 use crate::error::{CoreError, Result};
 use crate::kernel::{Kernel, KernelKind};
-use crate::memory;
 use crate::moments::lanes::{self, LANES};
 use crate::moments::{self, derivative_names, system_size, Failure, Neighbourhood};
 use crate::neighbours::NeighbourList;
@@ -283,11 +282,11 @@ impl Stencils {
     {
         let n = cloud.len();
         let nnz = nbrs.nnz();
-        let mut weights = memory::zeroed(if options.derivatives { nnz * M } else { 0 });
-        let mut laplacian = memory::zeroed(if options.laplacian { nnz } else { 0 });
-        let mut cond = memory::zeroed(n);
-        let mut order_used = memory::zeroed::<u8>(n);
-        let mut residual = memory::filled(n, f64::NAN);
+        let mut weights = vec![0.0; if options.derivatives { nnz * M } else { 0 }];
+        let mut laplacian = vec![0.0; if options.laplacian { nnz } else { 0 }];
+        let mut cond = vec![0.0; n];
+        let mut order_used = vec![0u8; n];
+        let mut residual = vec![f64::NAN; n];
         let bounds: Vec<usize> = (0..=n.div_ceil(CHUNK))
             .map(|c| nbrs.offsets()[(c * CHUNK).min(n)])
             .collect();
