@@ -3,10 +3,10 @@
 //! [`super::solve`] assembles and inverts one particle's M x M system; its
 //! cost is mostly latency (the pivot search and the divide of each
 //! Gauss-Jordan step wait on the one before) and shuffles (a 6-slot row does
-//! not fill vector registers evenly). Here every quantity is a `[f64; 4]`
-//! (a [`crate::lane::Lane`]) holding the same quantity of four particles, so each arithmetic operation
-//! is one 4-wide instruction on AVX2 (two on SSE2) and the four inversions
-//! overlap.
+//! not fill vector registers evenly). Here every quantity is a `[f64; W]`
+//! (a [`crate::lane::Lane`]) holding the same quantity of W particles, so
+//! each arithmetic operation is one instruction on AVX2 (W = 4) or AVX-512
+//! (W = 8), and the W inversions overlap.
 //!
 //! The arithmetic per lane is exactly that of [`super::solve`], operation by
 //! operation and in the same order (Rust neither fuses nor reorders
