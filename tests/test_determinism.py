@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import select
 import subprocess
 import sys
 from pathlib import Path
@@ -70,3 +72,32 @@ def test_everything_bitwise_under_rayon_1_and_2_threads(tmp_path):
         assert other.files == keys
         differ = [k for k in keys if _bits(files[0][k]) != _bits(other[k])]
         assert not differ, differ
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_builds_with_the_threads_its_parent_used(rng):
+    # the pools kept for threads=n have no threads in a forked child: it must
+    # start its own (using the parent's copy would hang), with the same bits
+    pts = rng.uniform(0, 1, (3000, 2))
+    f = np.sin(4 * pts[:, 0]) * pts[:, 1]
+    want = _bits(shsph.Operators(pts, 0.04, threads=2).laplacian(f))
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: report its bits, never return into pytest
+        code = 1
+        try:
+            got = _bits(shsph.Operators(pts, 0.04, threads=2).laplacian(f))
+            code = 0 if got == want else 2
+        finally:
+            os.write(write, bytes([code]))
+            os._exit(0)
+    os.close(write)
+    try:
+        ready, _, _ = select.select([read], [], [], 60)
+        assert ready, "the forked child hung building with threads=2"
+        assert os.read(read, 1) == b"\x00"
+    finally:
+        os.close(read)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, 9)
+        os.waitpid(pid, 0)

@@ -77,10 +77,6 @@ fn main() {
         }
         return;
     }
-    if std::env::args().any(|a| a == "lanes") {
-        lane_phases(&pts, h[0]);
-        return;
-    }
     if std::env::args().any(|a| a == "step") {
         step(&pts, side, h[0]);
         return;
@@ -261,83 +257,3 @@ pub fn solve_phases(pts: &[f64], h: f64) {
          {t_lanes:.0} ns four per lane set; a 6x6 LU inverse {t_lu:.0} ns ({acc:.1})"
     );
 }
-
-/// The AVX2 and AVX-512 lane solves alone, and with the Laplacian combine
-/// (one thread, minimum of 7, ns per particle).
-#[cfg(target_arch = "x86_64")]
-fn lane_phases(pts: &[f64], h: f64) {
-    use shsph::lane::{Avx, Avx512, Lane};
-    use shsph::moments::{self, Neighbourhood};
-    let cloud = Cloud::<2>::from_flat(pts, &[h]).unwrap();
-    let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
-    let nbrs = cloud.neighbours().unwrap();
-    let vols = cloud.estimate_volumes(&kernel, &nbrs);
-    let n = cloud.len();
-    #[inline(always)]
-    fn run<L: Lane<W>, const W: usize>(
-        kernel: &Kernel,
-        nbs: &[Neighbourhood<'_, 2>],
-        combine: bool,
-        out: &mut [f64],
-    ) -> f64 {
-        let mut sc = moments::lanes::LaneScratch::<6, W>::default();
-        let mut acc = 0.0;
-        for g in nbs.chunks(W) {
-            let solved = moments::lanes::solve::<L, W, 2, 6>(kernel, g, 1e8, &mut sc);
-            let mut rows = [[0.0; W]; 6];
-            for (l, r) in solved.iter().enumerate().take(g.len()) {
-                let (c, inv) = r.as_ref().unwrap();
-                for k in 0..6 {
-                    rows[k][l] = inv[3][k];
-                }
-                acc += c;
-            }
-            if combine {
-                moments::lanes::combine::<L, W, 6>(&rows, &sc, |t, v| out[t] = v[0]);
-                acc += out[0];
-            }
-        }
-        acc
-    }
-    #[target_feature(enable = "avx2")]
-    unsafe fn avx2(k: &Kernel, nbs: &[Neighbourhood<'_, 2>], c: bool, out: &mut [f64]) -> f64 {
-        run::<Avx, 4>(k, nbs, c, out)
-    }
-    #[target_feature(enable = "avx512f")]
-    unsafe fn avx512(k: &Kernel, nbs: &[Neighbourhood<'_, 2>], c: bool, out: &mut [f64]) -> f64 {
-        run::<Avx512, 8>(k, nbs, c, out)
-    }
-    let all: Vec<_> = (0..n)
-        .map(|i| Neighbourhood::of(&cloud, &nbrs, &vols, i))
-        .collect();
-    let wide = std::is_x86_feature_detected!("avx512f");
-    let mut out = vec![0.0; 64];
-    let mut best = [f64::INFINITY; 4];
-    let mut acc = 0.0;
-    for _ in 0..7 {
-        for k in 0..4 {
-            let combine = k % 2 == 1;
-            if k >= 2 && !wide {
-                continue;
-            }
-            let t0 = Instant::now();
-            // SAFETY: the features are this CPU's (AVX2 assumed, AVX-512F checked)
-            acc += unsafe {
-                if k < 2 {
-                    avx2(&kernel, &all, combine, &mut out)
-                } else {
-                    avx512(&kernel, &all, combine, &mut out)
-                }
-            };
-            best[k] = best[k].min(t0.elapsed().as_secs_f64() / n as f64 * 1e9);
-        }
-    }
-    println!(
-        "one thread, ns/particle: AVX2 lanes solve {:.0}, + combine {:.0}; AVX-512 lanes solve \
-         {:.0}, + combine {:.0} ({acc:.1})",
-        best[0], best[1], best[2], best[3]
-    );
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn lane_phases(_pts: &[f64], _h: f64) {}

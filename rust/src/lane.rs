@@ -4,8 +4,8 @@
 //! the bits of the one-particle code, whatever the width.
 //!
 //! Three implementations: [`Portable`] (plain arrays of any width; what any
-//! CPU runs) and, on x86_64, [`Avx`] (four lanes in one 256-bit register) and
-//! [`Avx512`] (eight lanes in one 512-bit register). The compiler does not
+//! CPU runs) and, on x86_64 and inside the crate only, `Avx` (four lanes in
+//! one 256-bit register) and `Avx512` (eight lanes in one 512-bit register). The compiler does not
 //! turn the portable lane loops into wide instructions by itself (it
 //! vectorises across the dimensions instead), hence the explicit types.
 
@@ -169,10 +169,13 @@ impl<const W: usize> Lane<W> for Portable<W> {
     }
 }
 
+// Crate-private: their methods run AVX2 / AVX-512 instructions without a
+// check, so only code behind the operators' runtime detection may name them
+// (a public safe `Avx512::splat` would be undefined behaviour on other CPUs).
 #[cfg(target_arch = "x86_64")]
-pub use avx::Avx;
+pub(crate) use avx::Avx;
 #[cfg(target_arch = "x86_64")]
-pub use avx512::Avx512;
+pub(crate) use avx512::Avx512;
 
 #[cfg(target_arch = "x86_64")]
 mod avx {

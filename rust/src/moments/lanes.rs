@@ -93,8 +93,8 @@ pub fn combine<L: Lane<W>, const W: usize, const M: usize>(
 }
 
 /// Solve up to `W` particles' order-M systems (`nbs.len()` <= W) in the
-/// lanes of `L` ([`crate::lane::Portable`] anywhere, [`crate::lane::Avx`]
-/// (W = 4) and [`crate::lane::Avx512`] (W = 8) only on a CPU with AVX2 /
+/// lanes of `L` ([`crate::lane::Portable`] anywhere, `Avx`
+/// (W = 4) and `Avx512` (W = 8) only on a CPU with AVX2 /
 /// AVX-512F, from code compiled for it). For each particle,
 /// the result [`super::solve`] would return, with its `psi_k(s_j) Vt_j` left
 /// in `scratch` (lane-major).

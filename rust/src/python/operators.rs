@@ -19,19 +19,30 @@ pub struct Operators {
     pool: Option<Arc<rayon::ThreadPool>>,
 }
 
+/// Pools kept by [`thread_pool`], with the process that made them.
+#[derive(Default)]
+struct Kept {
+    pid: u32,
+    pools: std::collections::HashMap<usize, Arc<rayon::ThreadPool>>,
+}
+
+/// At most this many pools are kept.
+const KEPT_MAX: usize = 4;
+
 /// The rayon pool for an explicit `threads=n` (`None`: the global pool).
-/// Pools of up to twice the machine's cores are kept and shared by every
-/// later call asking for the same count: starting one costs its threads'
-/// creation and, worse, their first builds in cold memory (fresh thread
-/// stacks and allocator arenas: at 1e5 particles a new two-thread pool per
-/// build cost ~20% of the build). Larger pools are made per call and
-/// dropped with their object.
+/// Pools of up to the machine's core count are kept (at most [`KEPT_MAX`])
+/// and shared by every later call asking for the same count: starting one
+/// costs its threads' creation and, worse, their first builds in cold memory
+/// (fresh thread stacks and allocator arenas: at 1e5 particles a new
+/// two-thread pool per build cost ~20% of the build). Other pools are made
+/// per call and dropped with their object. A forked child (whose copies of
+/// the pools have no threads: using one would hang) starts with none: the
+/// inherited ones are forgotten, never touched.
 pub(crate) fn thread_pool(
     threads: Option<usize>,
 ) -> Result<Option<Arc<rayon::ThreadPool>>, CoreError> {
-    use std::collections::HashMap;
     use std::sync::{Mutex, OnceLock};
-    static KEPT: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
+    static KEPT: OnceLock<Mutex<Kept>> = OnceLock::new();
     let make = |n: usize| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -47,19 +58,27 @@ pub(crate) fn thread_pool(
         )),
         Some(n) => {
             let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-            if n > 2 * cores {
+            if n > cores {
                 return make(n).map(Some);
             }
+            // (taken with the GIL held, as os.fork is: no thread holds it at a fork)
             // a poisoned lock (a panic elsewhere while held) still holds valid pools
             let mut kept = KEPT
                 .get_or_init(Default::default)
                 .lock()
                 .unwrap_or_else(|e| e.into_inner());
-            if let Some(p) = kept.get(&n) {
+            let pid = std::process::id();
+            if kept.pid != pid {
+                std::mem::forget(std::mem::take(&mut kept.pools));
+                kept.pid = pid;
+            }
+            if let Some(p) = kept.pools.get(&n) {
                 return Ok(Some(Arc::clone(p)));
             }
             let p = make(n)?;
-            kept.insert(n, Arc::clone(&p));
+            if kept.pools.len() < KEPT_MAX {
+                kept.pools.insert(n, Arc::clone(&p));
+            }
             Ok(Some(p))
         }
     }
