@@ -577,9 +577,12 @@ impl<const D: usize> Chunk<'_, D> {
             } else {
                 None
             };
-            // the lanes whose solve is used, and the inverse rows their
-            // stencils combine (the Laplacian's; every derivative's)
-            let mut solved_lanes = [false; W];
+            // per lane, where its stencil row starts (within the chunk) and
+            // its neighbour count, when its solve is used (count 0: not), and
+            // the inverse rows the stencils combine (the Laplacian's; every
+            // derivative's)
+            let mut rows = [0usize; W];
+            let mut counts = [0usize; W];
             let mut lap_rows = [[0.0; W]; M];
             let mut inv_rows = [[[0.0; W]; M]; M];
             for (l, nb) in nbs.iter().enumerate().take(size) {
@@ -601,7 +604,7 @@ impl<const D: usize> Chunk<'_, D> {
                 match solved.as_ref().map(|s| &s[l]) {
                     Some(Ok((c_i, inv))) => {
                         // written below, in lanes
-                        solved_lanes[l] = true;
+                        (rows[l], counts[l]) = (row, count);
                         cond_out[k] = *c_i;
                         order_out[k] = options.order as u8;
                         if msph_laplacian {
@@ -649,14 +652,11 @@ impl<const D: usize> Chunk<'_, D> {
                     };
                 }
             }
-            if !solved_lanes.contains(&true) {
+            if counts == [0; W] {
                 continue;
             }
             // the solved lanes' stencils, one neighbour slot of every lane at a time
-            let rows: [usize; W] =
-                std::array::from_fn(|l| nbrs.offsets()[group + l.min(size - 1)] - base);
-            let counts: [usize; W] = std::array::from_fn(|l| nbs[l].neighbours.len());
-            let used = |t: usize, l: usize| solved_lanes[l] && t < counts[l];
+            let used = |t: usize, l: usize| t < counts[l];
             if msph_laplacian {
                 lanes::combine::<L, W, M>(&lap_rows, &scratch, |t, v| {
                     for l in 0..size {
