@@ -42,8 +42,9 @@ def test_fused_step_matches_scipy_on_the_same_matrix() -> None:
 
 
 def test_scaling_and_targets_on_a_tiny_case() -> None:
-    frame = speed.scaling(sizes=(400,), threads=(1, 2), repeats=1, steps=2)
+    frame = speed.scaling(sizes=(400,), threads=(1, 2), repeats=1, steps=2, min_time=0.0)
     assert frame["code"].to_list() == ["shsph", "shsph", "numpy_scipy"]
+    assert frame["build_repeats"].to_list() == [1, 1, 1]
     for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
         assert (frame[col] > 0).all(), col
     goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
@@ -73,7 +74,9 @@ def test_shuffled_cloud_is_renumbered_to_the_same_bits() -> None:
 
 
 def test_bessel_race_takes_the_median_of_repeats() -> None:
-    runs, summary = speed.bessel_race(resolutions=(8, 16), repeats=3, quartic_resolutions=(6, 8))
+    runs, summary = speed.bessel_race(
+        resolutions=(8, 16), repeats=3, quartic_resolutions=(6, 8), min_time=0.0
+    )
     ok = runs.filter(pl.col("status") == "ok")
     # CN, FE and the baseline at both resolutions, quartic CN at its two; the MSPH operator is refused
     assert ok.height == 8
@@ -85,11 +88,29 @@ def test_bessel_race_takes_the_median_of_repeats() -> None:
 
 def test_median_run_picks_the_middle_time_and_checks_the_errors() -> None:
     walls = iter([0.3, 0.1, 0.2])
-    row = speed._median_run(lambda: pl.DataFrame({"wall_time": [next(walls)], "error_l2": [1e-4]}), 3)
+    row = speed._median_run(lambda: pl.DataFrame({"wall_time": [next(walls)], "error_l2": [1e-4]}), 3, 0.0)
     assert row["wall_time"][0] == 0.2
     assert row["repeats"][0] == 3
     slow = speed._median_run(lambda: pl.DataFrame({"wall_time": [2.0], "error_l2": [1e-4]}), 3)
     assert slow["repeats"][0] == 1  # a run of a second or more is not repeated
     errs = iter([1e-4, 2e-4])
     with pytest.raises(AssertionError, match="disagree"):
-        speed._median_run(lambda: pl.DataFrame({"wall_time": [0.1], "error_l2": [next(errs)]}), 2)
+        speed._median_run(lambda: pl.DataFrame({"wall_time": [0.1], "error_l2": [next(errs)]}), 2, 0.0)
+
+
+def test_short_runs_are_repeated_until_min_time_and_at_most_max_repeats() -> None:
+    quarter = speed._median_run(lambda: pl.DataFrame({"wall_time": [0.25], "error_l2": [1e-4]}), 3, 1.0)
+    assert quarter["repeats"][0] == 4  # 3 runs took 0.75 s < 1 s: one more
+    tiny = speed._median_run(lambda: pl.DataFrame({"wall_time": [1e-4], "error_l2": [1e-4]}), 3, 1.0)
+    assert tiny["repeats"][0] == speed.MAX_REPEATS
+
+
+def test_interleaved_timings_take_turns_round_after_round() -> None:
+    calls: list[str] = []
+    out = speed._interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 3, 0.0)
+    assert calls == ["a", "b"] * 3
+    assert {k: n for k, (_, n) in out.items()} == {"a": 3, "b": 3}
+    assert all(t >= 0 for t, _ in out.values())
+    calls.clear()
+    speed._interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 1, 1e9)
+    assert calls == ["a", "b"] * speed.MAX_REPEATS  # never past the cap, however short the runs

@@ -72,6 +72,12 @@ def _parser() -> argparse.ArgumentParser:
     spd.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
     spd.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is kept")
     spd.add_argument(
+        "--min-time",
+        type=float,
+        default=1.0,
+        help="repeat a figure's runs (up to 25) until they took this many seconds in all (default 1.0)",
+    )
+    spd.add_argument(
         "--pysph-python", help="interpreter with PySPH (default: $SHSPH_PYSPH_PYTHON, else this one)"
     )
     spd.add_argument(
@@ -179,13 +185,13 @@ def _speed(args: argparse.Namespace) -> None:
     threads = [int(t) for t in args.threads.split(",")]
     bandwidth = {t: speed.read_bandwidth(t) for t in threads}
     print("read bandwidth: " + ", ".join(f"{b / 1e9:.1f} GB/s on {t}" for t, b in bandwidth.items()))
-    scale = speed.scaling(sizes=sizes, threads=threads, repeats=args.repeats)
+    scale = speed.scaling(sizes=sizes, threads=threads, repeats=args.repeats, min_time=args.min_time)
     _show(scale)
     print(f"wrote {bench.write(scale, args.out, 'speed')}")
     bessel = pysph = paper = None
     bessel_runs = pysph_runs = None
     if "bessel" not in skip:
-        bessel_runs, bessel = speed.bessel_race(repeats=args.repeats)
+        bessel_runs, bessel = speed.bessel_race(repeats=args.repeats, min_time=args.min_time)
         _show(bessel)
         print(f"wrote {bench.write(bessel_runs, args.out, 'bessel_race')}")
         print(f"wrote {bench.write(bessel, args.out, 'bessel_summary')}")
@@ -201,7 +207,7 @@ def _speed(args: argparse.Namespace) -> None:
     if "shuffled" not in skip:
         # the two largest sizes from 1e4 up (or the largest one)
         big = [s for s in sizes if s >= 10_000][-2:] or sizes[-1:]
-        order = speed.shuffled(sizes=big, repeats=args.repeats)
+        order = speed.shuffled(sizes=big, repeats=args.repeats, min_time=args.min_time)
         _show(order)
         print(f"wrote {bench.write(order, args.out, 'shuffled')}")
     if "paper" not in skip:

@@ -42,13 +42,39 @@ __all__ = ["bessel_race", "plot", "pysph_race", "read_bandwidth", "scaling", "sh
 H_RATIO = 1.2
 
 
-def _median(fn: Callable[[], object], repeats: int) -> float:
-    times = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+# a timing is repeated at least ``repeats`` times and, while the runs so far
+# took less than MIN_TIME seconds in all, again (at most MAX_REPEATS times):
+# the median of three 25 ms builds moved 1.5x between runs of the harness on
+# the development VM, the median of twenty-odd barely (timeit's autorange idea)
+MIN_TIME = 1.0
+MAX_REPEATS = 25
+
+
+def _interleaved(
+    fns: dict[Any, Callable[[], object]], repeats: int, min_time: float = MIN_TIME
+) -> dict[Any, tuple[float, int]]:
+    """Each function's median wall time (s) and repeat count, the functions
+    called in turn, round after round, so that a drift of the machine's speed
+    (1.6x within minutes on the development VM) reaches every one of them
+    alike: ``repeats`` rounds at least, more while they took under
+    ``min_time`` seconds in all, :data:`MAX_REPEATS` at most."""
+    times: dict[Any, list[float]] = {k: [] for k in fns}
+    spent = 0.0
+    rounds = 0
+    while rounds < max(1, repeats) or (spent < min_time and rounds < MAX_REPEATS):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            dt = time.perf_counter() - t0
+            times[k].append(dt)
+            spent += dt
+        rounds += 1
+    return {k: (statistics.median(v), len(v)) for k, v in times.items()}
+
+
+def _median(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> float:
+    """The median wall time (s) of ``fn`` (repeated as :func:`_interleaved` says)."""
+    return _interleaved({0: fn}, repeats, min_time)[0][0]
 
 
 def read_bandwidth(threads: int, mib: int = 1024, repeats: int = 5) -> float:
@@ -75,6 +101,7 @@ def scaling(
     repeats: int = 3,
     steps: int = 20,
     baseline_max: int = 100_000,
+    min_time: float = MIN_TIME,
 ) -> pl.DataFrame:
     """One row per (N, code, threads): build and step throughput, memory.
     (Below 4096 particles shsph runs on the calling thread whatever
@@ -82,15 +109,17 @@ def scaling(
 
     The NumPy baseline builds its own stencil up to ``baseline_max``
     particles; above that its step runs on shsph's stencil (the same matrix).
-    Runs with N >= 5e6 take one repeat."""
+    Each timing is the median of ``repeats`` runs or more (see
+    :func:`_interleaved`; ``min_time``), the thread counts' builds in turn;
+    column ``build_repeats``."""
     rows: list[dict[str, Any]] = []
     for n_target in sizes:
-        rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max)
+        rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max, min_time)
     return pl.DataFrame(rows)
 
 
 def _scale_case(
-    side: int, threads: Sequence[int], repeats: int, steps: int, baseline_max: int
+    side: int, threads: Sequence[int], repeats: int, steps: int, baseline_max: int, min_time: float
 ) -> list[dict[str, Any]]:
     import scipy.sparse as sp  # type: ignore[import-untyped]
 
@@ -108,24 +137,30 @@ def _scale_case(
     dt = 0.5 * solver.stability()["stable_dt_explicit"]
     solver.advance(2, dt)  # warm: the stability check runs once
     rows = []
-    ops = None
-    for t in threads:
-        # the last thread count's operator goes before this one's builds: held
-        # beside them, every build needs memory this process never touched, whose
-        # first-touch page faults cost this VM 5-8x more system time (a 1e7
-        # build on two threads then ran at 6.3e5/s instead of 1.8e6/s)
-        ops = None
-        build = functools.partial(
+
+    def builder(t: int) -> Callable[[], _core.Operators]:
+        return functools.partial(
             _core.Operators, flat, 2, h, derivatives=False, threads=t, laplacian_form="msph"
         )
-        b = _median(build, reps)
-        ops = build()
-        a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps) / steps
+
+    # the thread counts' builds in turn (their ratio is a target), each
+    # operator dropped at once: one held beside the next build makes it touch
+    # memory this process never had, whose first-touch page faults cost this
+    # VM 5-8x more system time (a 1e7 build on two threads then ran at
+    # 6.3e5/s instead of 1.8e6/s)
+    builds = _interleaved({t: builder(t) for t in threads}, reps, min_time)
+    ops = None
+    for t in threads:
+        ops = None
+        b, b_reps = builds[t]
+        ops = builder(t)()
+        a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
         rows.append(
             {
                 "n": n, "code": "shsph", "threads": t, "neighbours_mean": ops.nnz / n,
                 "build_particles_per_s": n / b, "step_updates_per_s": n / a,
                 "interactions_per_s": ops.nnz / a, "bytes_per_particle": ops.memory_bytes / n,
+                "build_repeats": b_reps,
             }
         )  # fmt: skip
     assert ops is not None
@@ -134,12 +169,14 @@ def _scale_case(
     del ops, solver
     if n <= baseline_max:
         pts = flat.reshape(-1, 2)
-        b = _median(functools.partial(baseline.msph_laplacian, pts, H_RATIO * dx), reps)
+        b, b_reps = _interleaved(
+            {0: functools.partial(baseline.msph_laplacian, pts, H_RATIO * dx)}, reps, min_time
+        )[0]
         lap = baseline.msph_laplacian(pts, H_RATIO * dx)
         if abs(lap - mat).max() > 1e-8 * abs(mat).max():
             raise RuntimeError("the NumPy baseline and shsph disagree on the same stencil")
     else:
-        b, lap = float("nan"), mat
+        b, b_reps, lap = float("nan"), 0, mat
     free = sp.diags((~fixed).astype(np.float64)) @ lap  # Dirichlet rows do not change
 
     def scipy_steps() -> None:
@@ -147,20 +184,25 @@ def _scale_case(
         for _ in range(steps):
             t = baseline.step(free, t, dt)
 
-    a = _median(scipy_steps, reps) / steps
+    a = _median(scipy_steps, reps, min_time) / steps
     rows.append(
         {
             "n": n, "code": "numpy_scipy", "threads": 1, "neighbours_mean": lap.nnz / n,
             "build_particles_per_s": n / b, "step_updates_per_s": n / a,
             "interactions_per_s": lap.nnz / a,
             "bytes_per_particle": (lap.data.nbytes + lap.indices.nbytes + lap.indptr.nbytes) / n,
+            "build_repeats": b_reps,
         }
     )  # fmt: skip
     return rows
 
 
 def shuffled(
-    sizes: Sequence[int] = (100_000, 1_000_000), threads: int = 2, repeats: int = 3, steps: int = 20
+    sizes: Sequence[int] = (100_000, 1_000_000),
+    threads: int = 2,
+    repeats: int = 3,
+    steps: int = 20,
+    min_time: float = MIN_TIME,
 ) -> pl.DataFrame:
     """The heat solver on a lattice listed row by row and on the same lattice
     shuffled (a cloud in no particular order): build (HeatSolver, i.e. the
@@ -184,11 +226,14 @@ def shuffled(
                 _core.HeatSolver, np.ascontiguousarray(p.ravel()), 2, h, one, one, one, t0, np.zeros(1),
                 laplacian="msph", fixed=fixed[idx].tolist(),
             )  # fmt: skip
-            build = _median(make, repeats)
+            build = _median(make, repeats, min_time)
             solver = make()
             dt = 0.5 * solver.stability()["stable_dt_explicit"]
             solver.advance(2, dt, threads=threads)
-            step = _median(functools.partial(solver.advance, steps, dt, threads=threads), repeats) / steps
+            step = (
+                _median(functools.partial(solver.advance, steps, dt, threads=threads), repeats, min_time)
+                / steps
+            )
             temps[order] = solver.temperature()
             rows.append(
                 {
@@ -271,14 +316,19 @@ def _failed(code: str, lap: str, integ: str, n: int, exc: Exception) -> pl.DataF
     )  # fmt: skip
 
 
-def _median_run(run: Callable[[], pl.DataFrame], repeats: int) -> pl.DataFrame:
+def _median_run(run: Callable[[], pl.DataFrame], repeats: int, min_time: float = MIN_TIME) -> pl.DataFrame:
     """The run (a one-row frame with ``wall_time``) of median wall time over
-    ``repeats`` runs; a run of a second or more is not repeated (the largest
+    ``repeats`` runs, and more while they took under ``min_time`` seconds in
+    all (:data:`MAX_REPEATS` at most: the quartic runs take half a
+    millisecond); a run of a second or more is not repeated (the largest
     resolutions: their noise is small against their time), and the errors of
     every repeat must agree (the same computation)."""
     runs = [run()]
-    while len(runs) < max(1, repeats) and runs[0]["wall_time"][0] < 1.0:
-        runs.append(run())
+    if runs[0]["wall_time"][0] < 1.0:
+        while len(runs) < max(1, repeats) or (
+            sum(r["wall_time"][0] for r in runs) < min_time and len(runs) < MAX_REPEATS
+        ):
+            runs.append(run())
     errs = {r["error_l2"][0] for r in runs}
     if len(errs) != 1:
         raise AssertionError(f"repeats of one run disagree: L2 errors {sorted(errs)}")
@@ -292,6 +342,7 @@ def bessel_race(
     t_end: float = 0.05,
     repeats: int = 3,
     quartic_resolutions: Sequence[int] = (6, 8, 10, 12, 16, 20),
+    min_time: float = MIN_TIME,
 ) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(runs, summary): the Bessel case in shsph (default Laplacian with
     Crank-Nicolson and forward Euler; MSPH with forward Euler, which fails:
@@ -299,7 +350,8 @@ def bessel_race(
     dt = 0.5 dx^2, on ``quartic_resolutions``, the coarse grids where it meets
     ``target``) and in the NumPy/SciPy baseline (forward Euler at its stable
     step, see :func:`_baseline_decay`); each run's wall time is the median of
-    ``repeats`` (runs of a second or more once; column ``repeats``); the
+    ``repeats`` or more (:func:`_median_run`: runs of a second or more once;
+    column ``repeats``); the
     summary has each method's time to reach ``target`` and its ratio to the
     baseline's."""
     from shsph import validation
@@ -313,6 +365,7 @@ def bessel_race(
             f = _median_run(
                 functools.partial(validation.bessel, (n,), laplacian=lap, integrator=integ, t_end=t_end),
                 repeats,
+                min_time,
             )
             rows.append(f.with_columns(code=pl.lit("shsph"), status=pl.lit("ok")))
         except ShsphError as exc:  # an MSPH operator with a growing mode: no stable step
@@ -330,7 +383,7 @@ def bessel_race(
             shsph_run(n, lap, integ)
         try:
             rows.append(
-                _median_run(functools.partial(_baseline_frame, n, t_end), repeats).with_columns(
+                _median_run(functools.partial(_baseline_frame, n, t_end), repeats, min_time).with_columns(
                     code=pl.lit("numpy_scipy"), status=pl.lit("ok")
                 )
             )
