@@ -573,7 +573,14 @@ def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
     frame = SWEEP.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread")
     assert frame.height == 1
     row = frame.row(0, named=True)
-    for col in ("sequential_s", "parallel_s", "serial_sweep_s", "solve_mean_s", "worker_solve_mean_s"):
+    for col in (
+        "sequential_s",
+        "sequential_drift",
+        "parallel_s",
+        "serial_sweep_s",
+        "solve_mean_s",
+        "worker_solve_mean_s",
+    ):
         assert row[col] > 0, col
     assert row["speedup"] == pytest.approx(row["sequential_s"] / row["parallel_s"])
     assert row["speedup_same_work"] == pytest.approx(row["serial_sweep_s"] / row["parallel_s"])

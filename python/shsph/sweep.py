@@ -941,13 +941,19 @@ def overhead_benchmark(
     The scene: the paper's (29 particles, 3 s) with forward Euler at
     ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
     every 10 ms; the grid sweeps g_level.
-    Columns: sequential_s, parallel_s (until ``sweep`` returns: pool start,
+    Each repeat measures the one-after-another references (the loop and
+    the serial sweep) just before and just after the parallel sweep and
+    takes their mean, so that a drift of the machine's speed within the
+    repeat reaches both sides of every ratio alike.
+    Columns: sequential_s (the loop's mean), sequential_drift (the loop
+    after the sweep over the loop before: 1 on a steady machine),
+    parallel_s (until ``sweep`` returns: pool start,
     writing histories and statuses, the summary included; the workers' exit
     after it is not), speedup, serial_sweep_s (the same sweep, files and
     all, one run after another in this process: the same work as the
     parallel sweep, where ``sequential_s`` runs the solves alone),
     speedup_same_work (``serial_sweep_s / parallel_s``), solve_mean_s, overhead_ms (per run,
-    ``(parallel_s * workers - sum of the sequential solves) / runs``: all
+    ``(parallel_s * workers - runs * solve_mean_s) / runs``: all
     the time the workers spent beyond solving, pool start included),
     worker_overhead_ms (in the worker: task time minus solve, mean),
     worker_solve_mean_s (the solve in a worker, to compare with
@@ -974,8 +980,9 @@ def overhead_benchmark(
     base = centrifugal_thermite(dt=dt, output_interval=1e-2)
     grid = {"g_level": [200.0 + 2.5 * k for k in range(runs)]}
     rows = []
-    for _ in range(repeats):
-        scenes = [r.scene for r in expand(base, grid)]
+
+    def loop(scenes: Sequence[Scene]) -> tuple[float, float, list[float]]:
+        """``shsph.run`` on every scene in turn: wall s, CPU s, each solve's wall s."""
         solves = []
         c0 = time.process_time()
         t0 = time.perf_counter()
@@ -983,13 +990,24 @@ def overhead_benchmark(
             t1 = time.perf_counter()
             run(s, progress=False)
             solves.append(time.perf_counter() - t1)
-        sequential = time.perf_counter() - t0
-        sequential_cpu = time.process_time() - c0
+        return time.perf_counter() - t0, time.process_time() - c0, solves
+
+    def serial() -> float:
+        """The same sweep, files and all, one run after another here: wall s."""
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-serial-") as tmp:
             t0 = time.perf_counter()
-            serial = sweep(base, grid, executor=_Inline(), out=tmp, progress=False)
-            serial_sweep = time.perf_counter() - t0
-        assert serial["status"].eq("ok").all()
+            frame = sweep(base, grid, executor=_Inline(), out=tmp, progress=False)
+            wall = time.perf_counter() - t0
+        assert frame["status"].eq("ok").all()
+        return wall
+
+    for _ in range(repeats):
+        scenes = [r.scene for r in expand(base, grid)]
+        # the one-after-another references are measured before and after the
+        # parallel sweep and averaged: this VM's speed drifts (1.6x within
+        # minutes), and a drift during one repeat then reaches both sides alike
+        before, cpu_before, solves = loop(scenes)
+        serial_before = serial()
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
             if executor == "warm":
                 kept = default_pool(workers, runs)
@@ -1013,6 +1031,12 @@ def overhead_benchmark(
             warm = executor == "warm"  # its workers are not reaped: their CPU is not counted
             st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
         assert frame["status"].eq("ok").all()
+        serial_after = serial()
+        after, cpu_after, solves_after = loop(scenes)
+        solves += solves_after
+        sequential = (before + after) / 2
+        sequential_cpu = (cpu_before + cpu_after) / 2
+        serial_sweep = (serial_before + serial_after) / 2
         ceiling = _ceiling(scenes, workers, executor)
         inside = [s["task_time"] - s["solve_time"] for s in st]
         first_start = min(s["finished"] - s["task_time"] for s in st) - wall0
@@ -1022,12 +1046,13 @@ def overhead_benchmark(
                 "executor": executor,
                 "workers": workers,
                 "sequential_s": sequential,
+                "sequential_drift": after / before,
                 "parallel_s": parallel,
                 "speedup": sequential / parallel,
                 "serial_sweep_s": serial_sweep,
                 "speedup_same_work": serial_sweep / parallel,
-                "solve_mean_s": sum(solves) / runs,
-                "overhead_ms": 1e3 * (parallel * workers - sum(solves)) / runs,
+                "solve_mean_s": sum(solves) / len(solves),
+                "overhead_ms": 1e3 * (parallel * workers - runs * sum(solves) / len(solves)) / runs,
                 "worker_overhead_ms": 1e3 * sum(inside) / len(inside),
                 "worker_solve_mean_s": sum(s["solve_time"] for s in st) / len(st),
                 "speedup_at_worker_speed": sum(s["solve_time"] for s in st) / parallel,
