@@ -589,6 +589,16 @@ def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
     assert row["of_ceiling"] == pytest.approx(row["speedup"] / row["ceiling_speedup"])
 
 
+def test_overhead_benchmark_without_files_leaves_the_status_columns_null() -> None:
+    frame = SWEEP.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread", files=False)
+    row = frame.row(0, named=True)
+    assert row["files"] is False
+    assert row["speedup"] == pytest.approx(row["sequential_s"] / row["parallel_s"])
+    for col in ("worker_overhead_ms", "worker_solve_mean_s", "speedup_at_worker_speed", "pool_start_s"):
+        assert row[col] is None, col
+    assert frame.schema["pool_start_s"] == pl.Float64
+
+
 def test_ceiling_gives_each_worker_of_the_kept_pool_one_batch() -> None:
     # the machine's ceiling in the benchmark: started workers, one batch of solves each
     scenes = [r.scene for r in SWEEP.expand(BASE, {"g_level": [200.0, 210.0, 220.0]})]

@@ -97,6 +97,11 @@ def _parser() -> argparse.ArgumentParser:
     bsw.add_argument("--repeats", type=int, default=1)
     bsw.add_argument("--dt", type=float, default=5e-6, help="forward-Euler step, s (default 5e-6: 6e5 steps)")
     bsw.add_argument("--out", type=Path, help="write sweep.csv into this directory")
+    bsw.add_argument(
+        "--no-files",
+        action="store_true",
+        help="sweep without writing histories and statuses (the loop's work: solve and summary)",
+    )
     acc = which.add_parser("accuracy", help="error against exact solutions beside wall time")
     acc.add_argument("--out", type=Path, required=True, help="write accuracy.csv and accuracy.png here")
     acc.add_argument("--resolutions", default="10,20,40,80", help="cells per unit length")
@@ -303,7 +308,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 frame = pl.concat(
                     [
                         overhead_benchmark(
-                            runs=args.runs, workers=args.workers, repeats=args.repeats, dt=args.dt, executor=k
+                            runs=args.runs,
+                            workers=args.workers,
+                            repeats=args.repeats,
+                            dt=args.dt,
+                            executor=k,
+                            files=not args.no_files,
                         )
                         for k in kinds
                     ]

@@ -923,7 +923,12 @@ def _ceiling(scenes: Sequence[Scene], workers: int, executor: str) -> float:
 
 
 def overhead_benchmark(
-    runs: int = 64, workers: int = 2, repeats: int = 1, dt: float = 5e-6, executor: str = "process"
+    runs: int = 64,
+    workers: int = 2,
+    repeats: int = 1,
+    dt: float = 5e-6,
+    executor: str = "process",
+    files: bool = True,
 ) -> pl.DataFrame:
     """Sweep ``runs`` short paper scenes on ``workers`` local processes against
     running them one after another (``shsph.run`` in a loop, no files).
@@ -936,7 +941,10 @@ def overhead_benchmark(
     (the kept default pool, :func:`default_pool`, started and idle before
     the clock starts: what every sweep after a session's first one sees;
     its workers are not reaped, so their CPU time is not in the CPU columns,
-    which are then null).
+    which are then null). ``files=False``: the sweeps (parallel and serial)
+    run without ``out``, so they do the loop's work (solve and summary, no
+    histories or statuses written); the columns read from the statuses
+    (worker_*, speedup_at_worker_speed, pool_start_s) are then null.
 
     The scene: the paper's (29 particles, 3 s) with forward Euler at
     ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
@@ -996,7 +1004,7 @@ def overhead_benchmark(
         """The same sweep, files and all, one run after another here: wall s."""
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-serial-") as tmp:
             t0 = time.perf_counter()
-            frame = sweep(base, grid, executor=_Inline(), out=tmp, progress=False)
+            frame = sweep(base, grid, executor=_Inline(), out=tmp if files else None, progress=False)
             wall = time.perf_counter() - t0
         assert frame["status"].eq("ok").all()
         return wall
@@ -1022,14 +1030,16 @@ def overhead_benchmark(
                 else None
             )
             try:
-                frame = sweep(base, grid, executor=pool, out=tmp, progress=False, workers=workers)
+                frame = sweep(
+                    base, grid, executor=pool, out=tmp if files else None, progress=False, workers=workers
+                )
                 parallel = time.perf_counter() - t0  # the results are in hand
             finally:
                 if pool is not None:
                     pool.shutdown(wait=True)
             parallel_cpu = time.process_time() - c0 + _children_cpu() - k0
             warm = executor == "warm"  # its workers are not reaped: their CPU is not counted
-            st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)]
+            st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)] if files else []
         assert frame["status"].eq("ok").all()
         serial_after = serial()
         after, cpu_after, solves_after = loop(scenes)
@@ -1039,12 +1049,14 @@ def overhead_benchmark(
         serial_sweep = (serial_before + serial_after) / 2
         ceiling = _ceiling(scenes, workers, executor)
         inside = [s["task_time"] - s["solve_time"] for s in st]
-        first_start = min(s["finished"] - s["task_time"] for s in st) - wall0
+        worker_solves = [s["solve_time"] for s in st]
+        first_start = min(s["finished"] - s["task_time"] for s in st) - wall0 if st else None
         rows.append(
             {
                 "runs": runs,
                 "executor": executor,
                 "workers": workers,
+                "files": files,
                 "sequential_s": sequential,
                 "sequential_drift": after / before,
                 "parallel_s": parallel,
@@ -1053,9 +1065,9 @@ def overhead_benchmark(
                 "speedup_same_work": serial_sweep / parallel,
                 "solve_mean_s": sum(solves) / len(solves),
                 "overhead_ms": 1e3 * (parallel * workers - runs * sum(solves) / len(solves)) / runs,
-                "worker_overhead_ms": 1e3 * sum(inside) / len(inside),
-                "worker_solve_mean_s": sum(s["solve_time"] for s in st) / len(st),
-                "speedup_at_worker_speed": sum(s["solve_time"] for s in st) / parallel,
+                "worker_overhead_ms": 1e3 * sum(inside) / len(inside) if st else None,
+                "worker_solve_mean_s": sum(worker_solves) / len(st) if st else None,
+                "speedup_at_worker_speed": sum(worker_solves) / parallel if st else None,
                 "pool_start_s": first_start,
                 "sequential_cpu_s": sequential_cpu,
                 "parallel_cpu_s": None if warm else parallel_cpu,
@@ -1065,4 +1077,8 @@ def overhead_benchmark(
                 "of_ceiling": (sequential / parallel) / (sequential / ceiling),
             }
         )
-    return pl.DataFrame(rows, schema_overrides={"parallel_cpu_s": pl.Float64, "cpu_overhead_ms": pl.Float64})
+    nullable = (
+        "parallel_cpu_s", "cpu_overhead_ms", "worker_overhead_ms", "worker_solve_mean_s",
+        "speedup_at_worker_speed", "pool_start_s",
+    )  # fmt: skip
+    return pl.DataFrame(rows, schema_overrides=dict.fromkeys(nullable, pl.Float64))
