@@ -110,8 +110,7 @@ def scaling(
     The NumPy baseline builds its own stencil up to ``baseline_max``
     particles; above that its step runs on shsph's stencil (the same matrix).
     Each timing is the median of ``repeats`` runs or more (see
-    :func:`_interleaved`; ``min_time``), the thread counts' builds in turn;
-    column ``build_repeats``."""
+    :func:`_interleaved`; ``min_time``); column ``build_repeats``."""
     rows: list[dict[str, Any]] = []
     for n_target in sizes:
         rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max, min_time)
@@ -143,16 +142,18 @@ def _scale_case(
             _core.Operators, flat, 2, h, derivatives=False, threads=t, laplacian_form="msph"
         )
 
-    # the thread counts' builds in turn (their ratio is a target), each
-    # operator dropped at once: one held beside the next build makes it touch
-    # memory this process never had, whose first-touch page faults cost this
-    # VM 5-8x more system time (a 1e7 build on two threads then ran at
-    # 6.3e5/s instead of 1.8e6/s)
-    builds = _interleaved({t: builder(t) for t in threads}, reps, min_time)
     ops = None
     for t in threads:
+        # the last thread count's operator goes before this one's builds: held
+        # beside them, every build needs memory this process never touched, whose
+        # first-touch page faults cost this VM 5-8x more system time (a 1e7
+        # build on two threads then ran at 6.3e5/s instead of 1.8e6/s). One
+        # thread count's builds run together, as a user's do: taking turns
+        # with the other count's (four processes each way, alternating) moved
+        # the 1e5 two-thread build's median ~7% down and the one-thread one
+        # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
-        b, b_reps = builds[t]
+        b, b_reps = _interleaved({t: builder(t)}, reps, min_time)[t]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
         rows.append(
