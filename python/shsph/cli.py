@@ -72,6 +72,12 @@ def _parser() -> argparse.ArgumentParser:
     spd.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
     spd.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is kept")
     spd.add_argument(
+        "--baseline-max",
+        type=float,
+        default=1e6,
+        help="largest N the NumPy baseline builds its own stencil at (default 1e6: ~40 s and 10 GB there)",
+    )
+    spd.add_argument(
         "--min-time",
         type=float,
         default=1.0,
@@ -190,7 +196,13 @@ def _speed(args: argparse.Namespace) -> None:
     threads = [int(t) for t in args.threads.split(",")]
     bandwidth = {t: speed.read_bandwidth(t) for t in threads}
     print("read bandwidth: " + ", ".join(f"{b / 1e9:.1f} GB/s on {t}" for t, b in bandwidth.items()))
-    scale = speed.scaling(sizes=sizes, threads=threads, repeats=args.repeats, min_time=args.min_time)
+    scale = speed.scaling(
+        sizes=sizes,
+        threads=threads,
+        repeats=args.repeats,
+        min_time=args.min_time,
+        baseline_max=int(args.baseline_max),
+    )
     _show(scale)
     print(f"wrote {bench.write(scale, args.out, 'speed')}")
     bessel = pysph = paper = None

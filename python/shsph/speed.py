@@ -100,7 +100,7 @@ def scaling(
     threads: Sequence[int] = (1, 2),
     repeats: int = 3,
     steps: int = 20,
-    baseline_max: int = 100_000,
+    baseline_max: int = 1_000_000,
     min_time: float = MIN_TIME,
 ) -> pl.DataFrame:
     """One row per (N, code, threads): build and step throughput, memory.
@@ -108,7 +108,9 @@ def scaling(
     ``threads`` says, so its 1- and 2-thread rows there are the same code.)
 
     The NumPy baseline builds its own stencil up to ``baseline_max``
-    particles; above that its step runs on shsph's stencil (the same matrix).
+    particles (default 1e6, the size of the issue's build target: one build
+    there, 38 s and 10 GB on the development VM; one run above 2e5
+    particles); above that its step runs on shsph's stencil (the same matrix).
     Each timing is the median of ``repeats`` runs or more (see
     :func:`_interleaved`; ``min_time``); column ``build_repeats``."""
     rows: list[dict[str, Any]] = []
@@ -170,10 +172,15 @@ def _scale_case(
     del ops, solver
     if n <= baseline_max:
         pts = flat.reshape(-1, 2)
-        b, b_reps = _interleaved(
-            {0: functools.partial(baseline.msph_laplacian, pts, H_RATIO * dx)}, reps, min_time
-        )[0]
-        lap = baseline.msph_laplacian(pts, H_RATIO * dx)
+        built: list[Any] = []
+
+        def numpy_build() -> None:
+            built[:] = [baseline.msph_laplacian(pts, H_RATIO * dx)]
+
+        # one run past 2e5 particles (38 s and 10 GB of memory at 1e6 on the
+        # development VM): its noise is small against its time
+        b, b_reps = _interleaved({0: numpy_build}, reps if n <= 200_000 else 1, min_time)[0]
+        lap = built[0]
         if abs(lap - mat).max() > 1e-8 * abs(mat).max():
             raise RuntimeError("the NumPy baseline and shsph disagree on the same stencil")
     else:
