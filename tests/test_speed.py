@@ -45,6 +45,7 @@ def test_scaling_and_targets_on_a_tiny_case() -> None:
     frame = speed.scaling(sizes=(400,), threads=(1, 2), repeats=1, steps=2, min_time=0.0)
     assert frame["code"].to_list() == ["shsph", "shsph", "numpy_scipy"]
     assert frame["build_repeats"].to_list() == [1, 1, 1]
+    assert (frame["build_first_particles_per_s"] > 0).all()
     for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
         assert (frame[col] > 0).all(), col
     goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
@@ -105,12 +106,10 @@ def test_short_runs_are_repeated_until_min_time_and_at_most_max_repeats() -> Non
     assert tiny["repeats"][0] == speed.MAX_REPEATS
 
 
-def test_interleaved_timings_take_turns_round_after_round() -> None:
-    calls: list[str] = []
-    out = speed._interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 3, 0.0)
-    assert calls == ["a", "b"] * 3
-    assert {k: n for k, (_, n) in out.items()} == {"a": 3, "b": 3}
-    assert all(t >= 0 for t, _ in out.values())
-    calls.clear()
-    speed._interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 1, 1e9)
-    assert calls == ["a", "b"] * speed.MAX_REPEATS  # never past the cap, however short the runs
+def test_timings_repeat_to_min_time_within_the_bounds() -> None:
+    calls: list[int] = []
+    assert len(speed._timings(lambda: calls.append(1), 3, 0.0)) == 3
+    assert len(calls) == 3
+    times = speed._timings(lambda: calls.append(1), 1, 1e9)
+    assert len(times) == speed.MAX_REPEATS  # never past the cap, however short the runs
+    assert all(t >= 0 for t in times)

@@ -50,31 +50,21 @@ MIN_TIME = 1.0
 MAX_REPEATS = 25
 
 
-def _interleaved(
-    fns: dict[Any, Callable[[], object]], repeats: int, min_time: float = MIN_TIME
-) -> dict[Any, tuple[float, int]]:
-    """Each function's median wall time (s) and repeat count, the functions
-    called in turn, round after round, so that a drift of the machine's speed
-    (1.6x within minutes on the development VM) reaches every one of them
-    alike: ``repeats`` rounds at least, more while they took under
-    ``min_time`` seconds in all, :data:`MAX_REPEATS` at most."""
-    times: dict[Any, list[float]] = {k: [] for k in fns}
-    spent = 0.0
-    rounds = 0
-    while rounds < max(1, repeats) or (spent < min_time and rounds < MAX_REPEATS):
-        for k, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            dt = time.perf_counter() - t0
-            times[k].append(dt)
-            spent += dt
-        rounds += 1
-    return {k: (statistics.median(v), len(v)) for k, v in times.items()}
+def _timings(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> list[float]:
+    """Wall times (s) of ``fn``'s runs, in order: ``repeats`` runs at least,
+    more while they took under ``min_time`` seconds in all,
+    :data:`MAX_REPEATS` at most."""
+    times: list[float] = []
+    while len(times) < max(1, repeats) or (sum(times) < min_time and len(times) < MAX_REPEATS):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
 
 
 def _median(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> float:
-    """The median wall time (s) of ``fn`` (repeated as :func:`_interleaved` says)."""
-    return _interleaved({0: fn}, repeats, min_time)[0][0]
+    """The median wall time (s) of ``fn``'s runs (see :func:`_timings`)."""
+    return statistics.median(_timings(fn, repeats, min_time))
 
 
 def read_bandwidth(threads: int, mib: int = 1024, repeats: int = 5) -> float:
@@ -112,7 +102,8 @@ def scaling(
     there, 38 s and 10 GB on the development VM; one run above 2e5
     particles); above that its step runs on shsph's stencil (the same matrix).
     Each timing is the median of ``repeats`` runs or more (see
-    :func:`_interleaved`; ``min_time``); column ``build_repeats``."""
+    :func:`_timings`; ``min_time``); columns ``build_repeats`` and
+    ``build_first_particles_per_s`` (the first of them)."""
     rows: list[dict[str, Any]] = []
     for n_target in sizes:
         rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max, min_time)
@@ -155,7 +146,10 @@ def _scale_case(
         # the 1e5 two-thread build's median ~7% down and the one-thread one
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
-        b, b_reps = _interleaved({t: builder(t)}, reps, min_time)[t]
+        # the first build of the count: what a one-off build costs (the
+        # allocator has no freed memory of the size at hand to reuse yet)
+        times = _timings(builder(t), reps, min_time)
+        b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
         rows.append(
@@ -163,7 +157,7 @@ def _scale_case(
                 "n": n, "code": "shsph", "threads": t, "neighbours_mean": ops.nnz / n,
                 "build_particles_per_s": n / b, "step_updates_per_s": n / a,
                 "interactions_per_s": ops.nnz / a, "bytes_per_particle": ops.memory_bytes / n,
-                "build_repeats": b_reps,
+                "build_repeats": b_reps, "build_first_particles_per_s": n / b_first,
             }
         )  # fmt: skip
     assert ops is not None
@@ -179,12 +173,13 @@ def _scale_case(
 
         # one run past 2e5 particles (38 s and 10 GB of memory at 1e6 on the
         # development VM): its noise is small against its time
-        b, b_reps = _interleaved({0: numpy_build}, reps if n <= 200_000 else 1, min_time)[0]
+        times = _timings(numpy_build, reps if n <= 200_000 else 1, min_time)
+        b, b_reps, b_first = statistics.median(times), len(times), times[0]
         lap = built[0]
         if abs(lap - mat).max() > 1e-8 * abs(mat).max():
             raise RuntimeError("the NumPy baseline and shsph disagree on the same stencil")
     else:
-        b, b_reps, lap = float("nan"), 0, mat
+        b, b_reps, b_first, lap = float("nan"), 0, float("nan"), mat
     free = sp.diags((~fixed).astype(np.float64)) @ lap  # Dirichlet rows do not change
 
     def scipy_steps() -> None:
@@ -200,6 +195,7 @@ def _scale_case(
             "interactions_per_s": lap.nnz / a,
             "bytes_per_particle": (lap.data.nbytes + lap.indices.nbytes + lap.indptr.nbytes) / n,
             "build_repeats": b_reps,
+            "build_first_particles_per_s": n / b_first,
         }
     )  # fmt: skip
     return rows
