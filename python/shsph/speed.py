@@ -43,19 +43,26 @@ H_RATIO = 1.2
 
 
 # a timing is repeated at least ``repeats`` times and, while the runs so far
-# took less than MIN_TIME seconds in all, again (at most MAX_REPEATS times):
-# the median of three 25 ms builds moved 1.5x between runs of the harness on
-# the development VM, the median of twenty-odd barely (timeit's autorange idea)
+# took less than MIN_TIME seconds in all, again (at most MAX_REPEATS times;
+# timeit's autorange idea): the median of three 25 ms builds moved 1.5x
+# between runs of the harness on the development VM, and more runs narrow
+# the part of that which is jitter between runs (not the VM's drift over
+# minutes, which reaches every run of a figure alike)
 MIN_TIME = 1.0
 MAX_REPEATS = 25
 
 
+def _again(times: Sequence[float], repeats: int, min_time: float) -> bool:
+    """Whether a figure whose runs so far took ``times`` (s) takes another run:
+    fewer than ``repeats``, or under ``min_time`` in all and fewer than
+    :data:`MAX_REPEATS`."""
+    return len(times) < max(1, repeats) or (sum(times) < min_time and len(times) < MAX_REPEATS)
+
+
 def _timings(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> list[float]:
-    """Wall times (s) of ``fn``'s runs, in order: ``repeats`` runs at least,
-    more while they took under ``min_time`` seconds in all,
-    :data:`MAX_REPEATS` at most."""
+    """Wall times (s) of ``fn``'s runs, in order, as many as :func:`_again` says."""
     times: list[float] = []
-    while len(times) < max(1, repeats) or (sum(times) < min_time and len(times) < MAX_REPEATS):
+    while _again(times, repeats, min_time):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
@@ -146,8 +153,7 @@ def _scale_case(
         # the 1e5 two-thread build's median ~7% down and the one-thread one
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
-        # the first build of the count: what a one-off build costs (the
-        # allocator has no freed memory of the size at hand to reuse yet)
+        # (the first of them, column build_first_particles_per_s: a one-off build)
         times = _timings(builder(t), reps, min_time)
         b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
@@ -328,11 +334,10 @@ def _median_run(run: Callable[[], pl.DataFrame], repeats: int, min_time: float =
     resolutions: their noise is small against their time), and the errors of
     every repeat must agree (the same computation)."""
     runs = [run()]
-    if runs[0]["wall_time"][0] < 1.0:
-        while len(runs) < max(1, repeats) or (
-            sum(r["wall_time"][0] for r in runs) < min_time and len(runs) < MAX_REPEATS
-        ):
-            runs.append(run())
+    walls = [runs[0]["wall_time"][0]]
+    while walls[0] < 1.0 and _again(walls, repeats, min_time):
+        runs.append(run())
+        walls.append(runs[-1]["wall_time"][0])
     errs = {r["error_l2"][0] for r in runs}
     if len(errs) != 1:
         raise AssertionError(f"repeats of one run disagree: L2 errors {sorted(errs)}")

@@ -1001,7 +1001,7 @@ def overhead_benchmark(
         return time.perf_counter() - t0, time.process_time() - c0, solves
 
     def serial() -> float:
-        """The same sweep, files and all, one run after another here: wall s."""
+        """The same sweep (files and all, unless ``files=False``), one run after another here: wall s."""
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-serial-") as tmp:
             t0 = time.perf_counter()
             frame = sweep(base, grid, executor=_Inline(), out=tmp if files else None, progress=False)
