@@ -1044,6 +1044,7 @@ def overhead_benchmark(
         serial_after = serial()
         after, cpu_after, solves_after = loop(scenes)
         solves += solves_after
+        solve_mean = sum(solves) / len(solves)  # both loops' solves
         sequential = (before + after) / 2
         sequential_cpu = (cpu_before + cpu_after) / 2
         serial_sweep = (serial_before + serial_after) / 2
@@ -1063,8 +1064,8 @@ def overhead_benchmark(
                 "speedup": sequential / parallel,
                 "serial_sweep_s": serial_sweep,
                 "speedup_same_work": serial_sweep / parallel,
-                "solve_mean_s": sum(solves) / len(solves),
-                "overhead_ms": 1e3 * (parallel * workers - runs * sum(solves) / len(solves)) / runs,
+                "solve_mean_s": solve_mean,
+                "overhead_ms": 1e3 * (parallel * workers - runs * solve_mean) / runs,
                 "worker_overhead_ms": 1e3 * sum(inside) / len(inside) if st else None,
                 "worker_solve_mean_s": sum(worker_solves) / len(st) if st else None,
                 "speedup_at_worker_speed": sum(worker_solves) / parallel if st else None,
