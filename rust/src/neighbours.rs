@@ -22,6 +22,10 @@ use crate::error::{CoreError, Result};
 /// Particles per parallel work item.
 const CHUNK: usize = 2048;
 
+/// Chunks per wave of the search (at least four per thread): 32 chunks'
+/// output is ~6 MB, reused from wave to wave.
+const WAVE: usize = 32;
+
 /// A CSR neighbour list: the neighbours of i are `indices[offsets[i]..offsets[i + 1]]`.
 /// Invariant (relied on by [`crate::sparse`]): every index is < `len()`, and
 /// offsets rise from 0 to `nnz()`. Only the builders here create lists.
@@ -72,67 +76,20 @@ impl NeighbourList {
         self.offsets.len() * std::mem::size_of::<usize>() + self.indices.len() * 4
     }
 
-    /// Assemble from per-chunk (counts, indices) pieces, in chunk order (the
-    /// indices are copied in parallel: a serial copy of ~20 N values held
-    /// back the two-thread build).
-    fn from_chunks(n: usize, chunks: Vec<(Vec<u32>, Vec<u32>)>) -> Self {
-        // each chunk's offsets from its first entry (the running sum of the
-        // chunks before it), filled in parallel: integer sums, exact
-        let mut firsts = Vec::with_capacity(chunks.len());
-        let mut nnz = 0;
-        for (_, idx) in &chunks {
-            firsts.push(nnz);
-            nnz += idx.len();
-        }
-        let mut offsets = vec![0usize; n + 1];
-        // (destination rows, their counts, the running sum before them) per chunk
-        let mut jobs = Vec::with_capacity(chunks.len());
-        let mut rest = &mut offsets[1..];
-        for ((counts, _), &first) in chunks.iter().zip(&firsts) {
-            let (head, tail) = rest.split_at_mut(counts.len());
-            jobs.push((head, &counts[..], first));
-            rest = tail;
-        }
-        let fill = |(dst, counts, first): (&mut [usize], &[u32], usize)| {
-            let mut end = first;
-            for (o, &c) in dst.iter_mut().zip(counts) {
-                end += c as usize;
-                *o = end;
-            }
-        };
-        if n < PARALLEL_MIN {
-            jobs.into_iter().for_each(fill);
-        } else {
-            jobs.into_par_iter().for_each(fill);
-        }
-        let mut indices = vec![0u32; nnz];
-        let mut pieces = Vec::with_capacity(chunks.len());
-        let mut rest = &mut indices[..];
-        for (_, idx) in &chunks {
-            let (head, tail) = rest.split_at_mut(idx.len());
-            pieces.push((head, &idx[..]));
-            rest = tail;
-        }
-        pieces
-            .into_par_iter()
-            .for_each(|(dst, src)| dst.copy_from_slice(src));
-        Self { offsets, indices }
-    }
-
     /// The reference O(N^2) search, for tests.
     pub fn brute_force<const D: usize>(points: &[[f64; D]], radius: &[f64]) -> Self {
-        let n = points.len();
-        let chunks = (0..n)
-            .map(|i| {
-                let r2 = radius[i] * radius[i];
-                let idx: Vec<u32> = (0..n)
-                    .filter(|&j| dist2(&points[i], &points[j]) <= r2 || j == i)
-                    .map(|j| j as u32)
-                    .collect();
-                (vec![idx.len() as u32], idx)
-            })
-            .collect();
-        Self::from_chunks(n, chunks)
+        let mut offsets = vec![0];
+        let mut indices = Vec::new();
+        for (i, p) in points.iter().enumerate() {
+            let r2 = radius[i] * radius[i];
+            indices.extend(
+                (0..points.len())
+                    .filter(|&j| dist2(p, &points[j]) <= r2 || j == i)
+                    .map(|j| j as u32),
+            );
+            offsets.push(indices.len());
+        }
+        Self { offsets, indices }
     }
 
     /// Cell-list search. `points` and `radius` must be finite, radius > 0
@@ -161,23 +118,107 @@ impl NeighbourList {
             ));
         }
         let grid = Grid::new(points, radius, table)?;
-        let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|c| {
-                let range = c * CHUNK..((c + 1) * CHUNK).min(n);
-                let mut counts = Vec::with_capacity(range.len());
-                let mut idx = Vec::with_capacity(range.len() * 24);
-                for i in range {
-                    let before = idx.len();
-                    grid.gather(points, i, radius[i], &mut idx);
-                    counts.push((idx.len() - before) as u32);
-                }
-                (counts, idx)
-            })
+        let wave = WAVE.max(4 * rayon::current_num_threads());
+        Ok(Self::gather_in_waves(points, radius, &grid, CHUNK, wave))
+    }
+
+    /// Gather every particle's neighbours, `wave` chunks of `chunk` particles
+    /// at a time: the chunks of a wave are scanned in parallel into buffers
+    /// reused from wave to wave (a few MB, in cache), then copied in parallel
+    /// to their place in the list, which the wave's counts fix. The scan's
+    /// output is not held for the whole cloud: a 2D MSPH build touches ~345 B
+    /// of fresh memory per particle instead of ~435 (each page a fault that
+    /// the kernel clears: a quarter of a build's CPU time).
+    fn gather_in_waves<const D: usize>(
+        points: &[[f64; D]],
+        radius: &[f64],
+        grid: &Grid<D>,
+        chunk: usize,
+        wave: usize,
+    ) -> Self {
+        let n = points.len();
+        let nchunks = n.div_ceil(chunk);
+        let mut offsets = vec![0usize; n + 1];
+        let mut indices: Vec<u32> = Vec::new();
+        // (counts, indices) per chunk of a wave, their capacity kept
+        let mut bufs: Vec<(Vec<u32>, Vec<u32>)> = (0..wave.min(nchunks))
+            .map(|_| (Vec::with_capacity(chunk), Vec::with_capacity(chunk * 24)))
             .collect();
-        Ok(Self::from_chunks(n, chunks))
+        let scan = |c: usize, (counts, idx): &mut (Vec<u32>, Vec<u32>)| {
+            counts.clear();
+            idx.clear();
+            for i in c * chunk..((c + 1) * chunk).min(n) {
+                let before = idx.len();
+                grid.gather(points, i, radius[i], idx);
+                counts.push((idx.len() - before) as u32);
+            }
+        };
+        let mut first_chunk = 0;
+        while first_chunk < nchunks {
+            let here = wave.min(nchunks - first_chunk);
+            let bufs = &mut bufs[..here];
+            if n < PARALLEL_MIN {
+                bufs.iter_mut()
+                    .enumerate()
+                    .for_each(|(k, b)| scan(first_chunk + k, b));
+            } else {
+                bufs.par_iter_mut()
+                    .enumerate()
+                    .for_each(|(k, b)| scan(first_chunk + k, b));
+            }
+            let start = indices.len();
+            let added: usize = bufs.iter().map(|b| b.1.len()).sum();
+            if indices.capacity() - start < added {
+                // the first wave's mean count for the rest, with a margin; a
+                // large list grows in place (realloc remaps its pages)
+                let done = (first_chunk + here) * chunk;
+                let guess = (start + added) / done.min(n) * n.saturating_sub(done) * 9 / 8;
+                indices.reserve(added + guess);
+            }
+            // each chunk's destination: its slots in `indices`, its rows'
+            // offsets (past its first row) and the running sum before it
+            let (mut spare, mut rows) = (
+                &mut indices.spare_capacity_mut()[..added],
+                &mut offsets[first_chunk * chunk + 1..],
+            );
+            let mut dests = Vec::with_capacity(here);
+            let mut end = start;
+            for (counts, idx) in bufs.iter() {
+                let (dst, tail) = spare.split_at_mut(idx.len());
+                let (row, rest) = rows.split_at_mut(counts.len());
+                dests.push((dst, row, end));
+                (spare, rows, end) = (tail, rest, end + idx.len());
+            }
+            let place = |((counts, idx), (dst, row, first)): Placed<'_>| {
+                for (d, &j) in dst.iter_mut().zip(idx) {
+                    d.write(j);
+                }
+                let mut end = first;
+                for (o, &c) in row.iter_mut().zip(counts) {
+                    end += c as usize;
+                    *o = end;
+                }
+            };
+            if n < PARALLEL_MIN {
+                bufs.iter().zip(dests).for_each(place);
+            } else {
+                bufs.par_iter().zip(dests).for_each(place);
+            }
+            // SAFETY: the `added` slots after `start` were all written just above
+            unsafe { indices.set_len(start + added) };
+            first_chunk += here;
+        }
+        indices.shrink_to_fit();
+        Self { offsets, indices }
     }
 }
+
+/// A chunk's (counts, indices) and where they go: its slots in the list,
+/// its rows' end offsets, the list's length before it.
+type Placed<'a> = (
+    &'a (Vec<u32>, Vec<u32>),
+    (&'a mut [std::mem::MaybeUninit<u32>], &'a mut [usize], usize),
+);
 
 /// How cells are stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -406,5 +447,49 @@ impl<const D: usize> Grid<D> {
         }
         // SAFETY: the first k spare slots were written just above
         unsafe { out.set_len(start + k) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sorted_rows(list: &NeighbourList) -> Vec<Vec<u32>> {
+        (0..list.len())
+            .map(|i| {
+                let mut v = list.of(i).to_vec();
+                v.sort_unstable();
+                v
+            })
+            .collect()
+    }
+
+    /// Waves of a few tiny chunks (many waves, ragged last chunk and wave,
+    /// the list grown past its first guess) give the list of one chunk, in
+    /// the same order, and the brute-force neighbour sets.
+    #[test]
+    fn waves_of_any_size_give_the_same_list() {
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let n = 1500;
+        let pts: Vec<[f64; 2]> = (0..n).map(|_| [next(), next() * next()]).collect();
+        // a sparse first wave (small radii), then dense ones: the first guess is short
+        let radius: Vec<f64> = (0..n).map(|i| if i < 200 { 0.01 } else { 0.08 }).collect();
+        let brute = sorted_rows(&NeighbourList::brute_force(&pts, &radius));
+        for table in [CellTable::Dense, CellTable::Hashed] {
+            let grid = Grid::new(&pts, &radius, table).unwrap();
+            let whole = NeighbourList::gather_in_waves(&pts, &radius, &grid, n, 1);
+            assert_eq!(sorted_rows(&whole), brute, "{table:?}");
+            for (chunk, wave) in [(7, 3), (1, 1), (64, 2), (2048, 32), (100, 200)] {
+                let list = NeighbourList::gather_in_waves(&pts, &radius, &grid, chunk, wave);
+                assert_eq!(list, whole, "chunk {chunk}, wave {wave}, {table:?}");
+                assert_eq!(list.indices.capacity(), list.indices.len());
+            }
+        }
     }
 }
