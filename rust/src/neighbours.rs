@@ -157,15 +157,9 @@ impl NeighbourList {
         while first_chunk < nchunks {
             let here = wave.min(nchunks - first_chunk);
             let bufs = &mut bufs[..here];
-            if n < PARALLEL_MIN {
-                bufs.iter_mut()
-                    .enumerate()
-                    .for_each(|(k, b)| scan(first_chunk + k, b));
-            } else {
-                bufs.par_iter_mut()
-                    .enumerate()
-                    .for_each(|(k, b)| scan(first_chunk + k, b));
-            }
+            bufs.par_iter_mut()
+                .enumerate()
+                .for_each(|(k, b)| scan(first_chunk + k, b));
             let start = indices.len();
             let added: usize = bufs.iter().map(|b| b.1.len()).sum();
             if indices.capacity() - start < added {
@@ -199,11 +193,7 @@ impl NeighbourList {
                     *o = end;
                 }
             };
-            if n < PARALLEL_MIN {
-                bufs.iter().zip(dests).for_each(place);
-            } else {
-                bufs.par_iter().zip(dests).for_each(place);
-            }
+            bufs.par_iter().zip(dests).for_each(place);
             // SAFETY: the `added` slots after `start` were all written just above
             unsafe { indices.set_len(start + added) };
             first_chunk += here;
