@@ -348,13 +348,7 @@ mod tests {
     /// neighbour order, on both code paths, for every kernel.
     #[test]
     fn lane_volumes_have_the_bits_of_the_plain_sum() {
-        let mut state = 11u64;
-        let mut r = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut r = crate::testing::uniform(11);
         let n = 1001; // not a multiple of 4: a partial lane group
         let flat: Vec<f64> = (0..2 * n).map(|_| r()).collect();
         let h: Vec<f64> = (0..n).map(|_| 0.03 + 0.04 * r()).collect();

@@ -29,6 +29,8 @@ pub mod simulation;
 pub mod sparse;
 pub mod spectrum;
 pub mod temperature;
+#[cfg(test)]
+mod testing;
 
 #[cfg(feature = "python")]
 pub mod python;

@@ -363,13 +363,8 @@ mod tests {
 
     #[test]
     fn gauss_jordan_matches_nalgebra_lu() {
-        let mut state = 7u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut u = crate::testing::uniform(7);
+        let mut rnd = || u() - 0.5;
         for _ in 0..200 {
             let mut a = [[0.0; 6]; 6];
             for row in a.iter_mut() {

@@ -459,13 +459,7 @@ mod tests {
     /// the same order, and the brute-force neighbour sets.
     #[test]
     fn waves_of_any_size_give_the_same_list() {
-        let mut state = 7u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::testing::uniform(7);
         let n = 1500;
         let pts: Vec<[f64; 2]> = (0..n).map(|_| [next(), next() * next()]).collect();
         // a sparse first wave (small radii), then dense ones: the first guess is short
