@@ -221,18 +221,11 @@ mod tests {
         }
     }
 
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*seed >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     #[test]
     fn random_wide_problems_meet_the_optimality_conditions() {
         // one-sided (infeasible) and two-sided (feasible) stencil-like systems,
         // from 3 to 600 columns
-        let mut seed = 7;
+        let mut lcg = crate::testing::uniform(7);
         for &(n, one_sided) in &[
             (3, false),
             (12, true),
@@ -243,16 +236,14 @@ mod tests {
             let m = 5;
             let mut a = vec![0.0; m * n];
             for j in 0..n {
-                let x = 2.0 * lcg(&mut seed) - if one_sided { 0.0 } else { 1.0 };
-                let y = 2.0 * lcg(&mut seed) - 1.0;
+                let x = 2.0 * lcg() - if one_sided { 0.0 } else { 1.0 };
+                let y = 2.0 * lcg() - 1.0;
                 for (r, v) in [x, y, x * x, x * y, y * y].into_iter().enumerate() {
                     a[r * n + j] = v;
                 }
             }
             let b = [0.0, 0.0, 2.0, 0.0, 2.0];
-            let reg: Vec<f64> = (0..n)
-                .map(|_| 1e-11 * (1.0 + 100.0 * lcg(&mut seed)))
-                .collect();
+            let reg: Vec<f64> = (0..n).map(|_| 1e-11 * (1.0 + 100.0 * lcg())).collect();
             let (w, res) = super::solve(&a, m, n, &b, &reg);
             assert_optimal(&a, m, n, &b, &reg, &w);
             assert!(res.is_finite());

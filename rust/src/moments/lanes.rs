@@ -338,16 +338,6 @@ mod tests {
     use crate::lane::{Lane, Portable};
     use crate::moments::{self, Neighbourhood, Scratch};
 
-    fn rng(seed: u64) -> impl FnMut() -> f64 {
-        let mut state = seed;
-        move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
-
     fn same<const M: usize>(a: &Solved<M>, b: &Solved<M>) -> bool {
         match (a, b) {
             (Ok((ca, ia)), Ok((cb, ib))) => {
@@ -377,7 +367,7 @@ mod tests {
     where
         nalgebra::Const<M>: nalgebra::DimMin<nalgebra::Const<M>, Output = nalgebra::Const<M>>,
     {
-        let mut r = rng(seed);
+        let mut r = crate::testing::uniform(seed);
         let n = 300;
         let mut flat = Vec::with_capacity(n * D);
         for i in 0..n {
