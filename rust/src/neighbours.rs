@@ -163,8 +163,8 @@ impl NeighbourList {
             let start = indices.len();
             let added: usize = bufs.iter().map(|b| b.1.len()).sum();
             if indices.capacity() - start < added {
-                // the first wave's mean count for the rest, with a margin; a
-                // large list grows in place (realloc remaps its pages)
+                // room for the particles left at the mean count so far, with a
+                // margin; a large list grows in place (realloc remaps its pages)
                 let done = (first_chunk + here) * chunk;
                 let guess = (start + added) / done.min(n) * n.saturating_sub(done) * 9 / 8;
                 indices.reserve(added + guess);
