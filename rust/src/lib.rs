@@ -20,6 +20,7 @@ pub mod moments;
 pub mod neighbours;
 pub mod nnls;
 pub mod operators;
+pub mod pages;
 pub mod positive;
 pub mod quartic;
 pub mod rheology;

@@ -184,6 +184,8 @@ impl NeighbourList {
                 (spare, rows, end) = (tail, rest, end + idx.len());
             }
             let place = |((counts, idx), (dst, row, first)): Placed<'_>| {
+                crate::pages::populate(dst);
+                crate::pages::populate(row);
                 for (d, &j) in dst.iter_mut().zip(idx) {
                     d.write(j);
                 }

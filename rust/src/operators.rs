@@ -306,6 +306,8 @@ impl Stencils {
             .zip(residual.par_chunks_mut(CHUNK))
             .enumerate()
             .map(|(c, (((w_out, l_out), (cond_out, order_out)), res_out))| {
+                crate::pages::populate(w_out);
+                crate::pages::populate(l_out);
                 let chunk = Chunk {
                     first: c * CHUNK,
                     n,
