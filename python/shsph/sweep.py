@@ -1009,8 +1009,9 @@ def overhead_benchmark(
         assert frame["status"].eq("ok").all()
         return wall
 
+    planned = expand(base, grid)  # the same runs (scenes, keys, paths) in every repeat
+    scenes = [r.scene for r in planned]
     for _ in range(repeats):
-        scenes = [r.scene for r in expand(base, grid)]
         # the one-after-another references are measured before and after the
         # parallel sweep and averaged: this VM's speed drifts (1.6x within
         # minutes), and a drift during one repeat then reaches both sides alike
@@ -1039,7 +1040,7 @@ def overhead_benchmark(
                     pool.shutdown(wait=True)
             parallel_cpu = time.process_time() - c0 + _children_cpu() - k0
             warm = executor == "warm"  # its workers are not reaped: their CPU is not counted
-            st = [_read_status(Path(tmp) / r.path) or {} for r in expand(base, grid)] if files else []
+            st = [_read_status(Path(tmp) / r.path) or {} for r in planned] if files else []
         assert frame["status"].eq("ok").all()
         serial_after = serial()
         after, cpu_after, solves_after = loop(scenes)
