@@ -205,6 +205,68 @@ impl NeighbourList {
     }
 }
 
+/// Stable counting sort of `keys` (each below `nc`): where each key's run
+/// starts (`nc + 1` entries, the last `keys.len()`) and the indices of `keys`
+/// sorted by key, by index within a key. `blocks` contiguous blocks of keys
+/// are counted and scattered in parallel (at 1e7 particles the serial sort
+/// was ~0.07 s of a 2.8 s two-thread build); a stable sort's order is
+/// unique, so the result is the same for any number of blocks.
+fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>) {
+    let n = keys.len();
+    let size = n.div_ceil(blocks.max(1)).max(1);
+    // per block, how many of its keys fall in each cell
+    let mut next = vec![0u32; blocks.max(1) * nc];
+    next.par_chunks_mut(nc)
+        .zip(keys.par_chunks(size))
+        .for_each(|(count, ks)| {
+            for &k in ks {
+                count[k as usize] += 1;
+            }
+        });
+    // then each (cell, block)'s first slot: cells in order, blocks in order
+    // within a cell (so indices stay in order within a cell)
+    let mut start = vec![0u32; nc + 1];
+    let mut run = 0u32;
+    for (c, s) in start.iter_mut().enumerate().take(nc) {
+        *s = run;
+        for b in 0..blocks.max(1) {
+            let slot = &mut next[b * nc + c];
+            (*slot, run) = (run, run + *slot);
+        }
+    }
+    start[nc] = run;
+    let mut sorted = vec![0u32; n];
+    let out = Slots(sorted.as_mut_ptr());
+    next.par_chunks_mut(nc)
+        .zip(keys.par_chunks(size))
+        .enumerate()
+        .for_each(|(b, (next, ks))| {
+            for (j, &k) in ks.iter().enumerate() {
+                let slot = &mut next[k as usize];
+                // SAFETY: every (cell, block) owns the slots from its first
+                // one to the next (cell, block)'s, disjoint and all below n,
+                // and `sorted` outlives this loop
+                unsafe { out.write(*slot as usize, (b * size + j) as u32) };
+                *slot += 1;
+            }
+        });
+    (start, sorted)
+}
+
+/// `sorted`'s buffer, written by several threads at disjoint slots.
+struct Slots(*mut u32);
+
+// SAFETY: the threads write disjoint slots (see `counting_sort`)
+unsafe impl Sync for Slots {}
+
+impl Slots {
+    /// # Safety
+    /// `i` is in bounds and no other thread writes slot `i`.
+    unsafe fn write(&self, i: usize, v: u32) {
+        unsafe { self.0.add(i).write(v) }
+    }
+}
+
 /// A chunk's (counts, indices) and where they go: its slots in the list,
 /// its rows' end offsets, the list's length before it.
 type Placed<'a> = (
@@ -318,19 +380,15 @@ impl<const D: usize> Grid<D> {
                 .par_iter()
                 .map(|p| grid.linear(&coord(p)) as u32)
                 .collect();
-            let mut start = vec![0u32; nc + 1];
-            for &k in &keys {
-                start[k as usize + 1] += 1;
-            }
-            for c in 0..nc {
-                start[c + 1] += start[c];
-            }
-            let mut fill = start.clone();
-            let mut sorted = vec![0u32; n];
-            for (i, &k) in keys.iter().enumerate() {
-                sorted[fill[k as usize] as usize] = i as u32;
-                fill[k as usize] += 1;
-            }
+            // a block per thread, each with a count per cell: at most 8, and
+            // no more counts than particles (4 B each; a sparse cloud's dense
+            // table has up to 4 N + 1024 cells)
+            let blocks = if n < PARALLEL_MIN {
+                1
+            } else {
+                rayon::current_num_threads().min(8).min(n / nc).max(1)
+            };
+            let (start, sorted) = counting_sort(&keys, nc, blocks);
             grid.sorted = sorted;
             grid.cells = Cells::Dense(start);
         } else {
@@ -475,6 +533,30 @@ mod tests {
                 let list = NeighbourList::gather_in_waves(&pts, &radius, &grid, chunk, wave);
                 assert_eq!(list, whole, "chunk {chunk}, wave {wave}, {table:?}");
                 assert_eq!(list.indices.capacity(), list.indices.len());
+            }
+        }
+    }
+
+    /// The parallel counting sort gives a stable sort by key for any number
+    /// of blocks: more blocks than keys, one key only, empty cells, one cell.
+    #[test]
+    fn counting_sort_is_stable_for_any_block_count() {
+        let mut next = crate::testing::uniform(11);
+        for (n, nc) in [(1000, 37), (5, 9), (300, 1), (64, 200), (1, 1)] {
+            let keys: Vec<u32> = (0..n).map(|_| (next() * nc as f64) as u32).collect();
+            let mut order: Vec<u32> = (0..n as u32).collect();
+            order.sort_by_key(|&i| keys[i as usize]); // stable
+            let mut start = vec![0u32; nc + 1];
+            for c in 0..nc {
+                start[c + 1] = start[c] + keys.iter().filter(|&&k| k as usize == c).count() as u32;
+            }
+            for blocks in [1, 2, 3, 7, 8, 2 * n] {
+                let got = counting_sort(&keys, nc, blocks);
+                assert_eq!(
+                    got,
+                    (start.clone(), order.clone()),
+                    "n {n}, nc {nc}, blocks {blocks}"
+                );
             }
         }
     }

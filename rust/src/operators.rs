@@ -286,7 +286,8 @@ impl Stencils {
         let mut laplacian = vec![0.0; if options.laplacian { nnz } else { 0 }];
         let mut cond = vec![0.0; n];
         let mut order_used = vec![0u8; n];
-        let mut residual = vec![f64::NAN; n];
+        // zeroed (calloc: no serial pass over N); each chunk sets its NaNs
+        let mut residual = vec![0.0; n];
         let bounds: Vec<usize> = (0..=n.div_ceil(CHUNK))
             .map(|c| nbrs.offsets()[(c * CHUNK).min(n)])
             .collect();
@@ -308,6 +309,7 @@ impl Stencils {
             .map(|(c, (((w_out, l_out), (cond_out, order_out)), res_out))| {
                 crate::pages::populate(w_out);
                 crate::pages::populate(l_out);
+                res_out.fill(f64::NAN); // a residual only where a positive form sets one
                 let chunk = Chunk {
                     first: c * CHUNK,
                     n,
