@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import polars as pl
 import pytest
@@ -48,6 +50,9 @@ def test_scaling_and_targets_on_a_tiny_case() -> None:
     assert (frame["build_first_particles_per_s"] > 0).all()
     for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
         assert (frame[col] > 0).all(), col
+    steal = frame.filter(pl.col("code") == "shsph")["build_steal_fraction"]
+    # a share of the CPUs' time where /proc/stat exists, else NaN
+    assert steal.is_nan().all() or ((steal >= 0) & (steal <= 1)).all()
     goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
     assert goals.height == 7
     assert goals["measured"].is_finite().all()
@@ -113,3 +118,13 @@ def test_timings_repeat_to_min_time_within_the_bounds() -> None:
     times = speed._timings(lambda: calls.append(1), 1, 1e9)
     assert len(times) == speed.MAX_REPEATS  # never past the cap, however short the runs
     assert all(t >= 0 for t in times)
+
+
+def test_steal_fraction_from_cpu_ticks() -> None:
+    assert speed._steal((10, 1000), (30, 1400)) == 20 / 400
+    assert math.isnan(speed._steal(None, (30, 1400)))
+    assert math.isnan(speed._steal((10, 1000), (10, 1000)))  # no time passed
+    ticks = speed._cpu_ticks()
+    if ticks is not None:  # Linux
+        steal, total = ticks
+        assert 0 <= steal <= total

@@ -69,6 +69,26 @@ def _timings(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME)
     return times
 
 
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(steal, all) clock ticks of every CPU since boot, from /proc/stat
+    (Linux; None elsewhere). On a virtual machine steal is the time its
+    vCPUs were ready to run but the host ran something else."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    # user nice system idle iowait irq softirq steal (guest time is inside user)
+    return (fields[7], sum(fields[:8])) if len(fields) >= 8 else None
+
+
+def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float:
+    """The fraction of the CPUs' time stolen by the host between two :func:`_cpu_ticks`."""
+    if before is None or after is None or after[1] <= before[1]:
+        return math.nan
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 def _median(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> float:
     """The median wall time (s) of ``fn``'s runs (see :func:`_timings`)."""
     return statistics.median(_timings(fn, repeats, min_time))
@@ -109,8 +129,11 @@ def scaling(
     there, 38 s and 10 GB on the development VM; one run above 2e5
     particles); above that its step runs on shsph's stencil (the same matrix).
     Each timing is the median of ``repeats`` runs or more (see
-    :func:`_timings`; ``min_time``); columns ``build_repeats`` and
-    ``build_first_particles_per_s`` (the first of them)."""
+    :func:`_timings`; ``min_time``); columns ``build_repeats``,
+    ``build_first_particles_per_s`` (the first of them) and, for shsph,
+    ``build_steal_fraction`` (the share of the CPUs' time the host stole
+    from this VM during those builds, /proc/stat; NaN where unknown): a
+    build figure with a large one says more about the host than the code."""
     rows: list[dict[str, Any]] = []
     for n_target in sizes:
         rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max, min_time)
@@ -154,7 +177,9 @@ def _scale_case(
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
         # (the first of them, column build_first_particles_per_s: a one-off build)
+        ticks = _cpu_ticks()
         times = _timings(builder(t), reps, min_time)
+        steal = _steal(ticks, _cpu_ticks())
         b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
@@ -164,6 +189,7 @@ def _scale_case(
                 "build_particles_per_s": n / b, "step_updates_per_s": n / a,
                 "interactions_per_s": ops.nnz / a, "bytes_per_particle": ops.memory_bytes / n,
                 "build_repeats": b_reps, "build_first_particles_per_s": n / b_first,
+                "build_steal_fraction": steal,
             }
         )  # fmt: skip
     assert ops is not None
@@ -200,7 +226,7 @@ def _scale_case(
             "build_particles_per_s": n / b, "step_updates_per_s": n / a,
             "interactions_per_s": lap.nnz / a,
             "bytes_per_particle": (lap.data.nbytes + lap.indices.nbytes + lap.indptr.nbytes) / n,
-            "build_repeats": b_reps,
+            "build_repeats": b_reps, "build_steal_fraction": math.nan,
             "build_first_particles_per_s": n / b_first,
         }
     )  # fmt: skip
@@ -492,7 +518,12 @@ def targets(
             base_build.filter(pl.col("n") == nb)["build_particles_per_s"][0]
         )
         add(f"build speed-up vs NumPy (N={nb})", ratio, 60.0)
-    add(f"2-thread build speed-up, N={big}", build2 / build1, 1.8)
+    steals = [pick("shsph", t, "build_steal_fraction") for t in (1, 2)]
+    add(
+        f"2-thread build speed-up, N={big}", build2 / build1, 1.8,
+        "" if all(math.isnan(s) for s in steals)
+        else "host steal during the 1- / 2-thread builds: " + " / ".join(f"{s:.1%}" for s in steals),
+    )  # fmt: skip
     add(f"explicit step updates/s, 2 threads, N={big}", step2, 8e7)
     add(f"step speed-up vs SciPy CSR, N={big}", step2 / scipy_step, 2.0)
     bpu = float(at.filter(pl.col("code") == "shsph")["bytes_per_particle"][0])
