@@ -213,23 +213,29 @@ impl NeighbourList {
 /// unique, so the result is the same for any number of blocks.
 fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>) {
     let n = keys.len();
-    let size = n.div_ceil(blocks.max(1)).max(1);
+    let blocks = blocks.max(1);
+    let size = n.div_ceil(blocks).max(1);
     // per block, how many of its keys fall in each cell
-    let mut next = vec![0u32; blocks.max(1) * nc];
-    next.par_chunks_mut(nc)
-        .zip(keys.par_chunks(size))
-        .for_each(|(count, ks)| {
-            for &k in ks {
-                count[k as usize] += 1;
-            }
-        });
+    let mut next = vec![0u32; blocks * nc];
+    let count = |(count, ks): (&mut [u32], &[u32])| {
+        for &k in ks {
+            count[k as usize] += 1;
+        }
+    };
+    if blocks == 1 {
+        count((&mut next, keys)); // on this thread: no hand-off to a pool
+    } else {
+        next.par_chunks_mut(nc)
+            .zip(keys.par_chunks(size))
+            .for_each(count);
+    }
     // then each (cell, block)'s first slot: cells in order, blocks in order
     // within a cell (so indices stay in order within a cell)
     let mut start = vec![0u32; nc + 1];
     let mut run = 0u32;
     for (c, s) in start.iter_mut().enumerate().take(nc) {
         *s = run;
-        for b in 0..blocks.max(1) {
+        for b in 0..blocks {
             let slot = &mut next[b * nc + c];
             (*slot, run) = (run, run + *slot);
         }
@@ -237,19 +243,24 @@ fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>)
     start[nc] = run;
     let mut sorted = vec![0u32; n];
     let out = Slots(sorted.as_mut_ptr());
-    next.par_chunks_mut(nc)
-        .zip(keys.par_chunks(size))
-        .enumerate()
-        .for_each(|(b, (next, ks))| {
-            for (j, &k) in ks.iter().enumerate() {
-                let slot = &mut next[k as usize];
-                // SAFETY: every (cell, block) owns the slots from its first
-                // one to the next (cell, block)'s, disjoint and all below n,
-                // and `sorted` outlives this loop
-                unsafe { out.write(*slot as usize, (b * size + j) as u32) };
-                *slot += 1;
-            }
-        });
+    let scatter = |(b, (next, ks)): (usize, (&mut [u32], &[u32]))| {
+        for (j, &k) in ks.iter().enumerate() {
+            let slot = &mut next[k as usize];
+            // SAFETY: every (cell, block) owns the slots from its first
+            // one to the next (cell, block)'s, disjoint and all below n,
+            // and `sorted` outlives this loop
+            unsafe { out.write(*slot as usize, (b * size + j) as u32) };
+            *slot += 1;
+        }
+    };
+    if blocks == 1 {
+        scatter((0, (&mut next, keys)));
+    } else {
+        next.par_chunks_mut(nc)
+            .zip(keys.par_chunks(size))
+            .enumerate()
+            .for_each(scatter);
+    }
     (start, sorted)
 }
 
@@ -376,10 +387,7 @@ impl<const D: usize> Grid<D> {
         };
         if dense {
             let nc = ncells as usize;
-            let keys: Vec<u32> = points
-                .par_iter()
-                .map(|p| grid.linear(&coord(p)) as u32)
-                .collect();
+            let keys: Vec<u32> = collect_indexed(n, |i| grid.linear(&coord(&points[i])) as u32);
             // a block per thread, each with a count per cell: at most 8, and
             // no more counts than particles (4 B each; a sparse cloud's dense
             // table has up to 4 N + 1024 cells)
