@@ -209,7 +209,7 @@ impl NeighbourList {
 /// starts (`nc + 1` entries, the last `keys.len()`) and the indices of `keys`
 /// sorted by key, by index within a key. `blocks` contiguous blocks of keys
 /// are counted and scattered in parallel (at 1e7 particles the serial sort
-/// was ~0.07 s of a 2.8 s two-thread build); a stable sort's order is
+/// took ~0.05 s of a 2.7 s two-thread build); a stable sort's order is
 /// unique, so the result is the same for any number of blocks.
 fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>) {
     let n = keys.len();
