@@ -51,8 +51,9 @@ def test_scaling_and_targets_on_a_tiny_case() -> None:
     for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
         assert (frame[col] > 0).all(), col
     steal = frame.filter(pl.col("code") == "shsph")["build_steal_fraction"]
-    # a share of the CPUs' time where /proc/stat exists, else NaN
-    assert steal.is_nan().all() or ((steal >= 0) & (steal <= 1)).all()
+    # a share of the CPUs' time, or NaN: no /proc/stat, or builds shorter
+    # than one clock tick (10 ms), as these are
+    assert all(math.isnan(s) or 0 <= s <= 1 for s in steal), steal.to_list()
     goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
     assert goals.height == 7
     assert goals["measured"].is_finite().all()
