@@ -215,20 +215,25 @@ fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>)
     let n = keys.len();
     let blocks = blocks.max(1);
     let size = n.div_ceil(blocks).max(1);
+    // `f(b, block b's counts per cell, block b's keys)` for every block: on
+    // this thread for one block (no hand-off to a pool), else in parallel
+    let each_block = |next: &mut [u32], f: &BlockFn<'_>| {
+        if blocks == 1 {
+            f(0, next, keys);
+        } else {
+            next.par_chunks_mut(nc)
+                .zip(keys.par_chunks(size))
+                .enumerate()
+                .for_each(|(b, (next, ks))| f(b, next, ks));
+        }
+    };
     // per block, how many of its keys fall in each cell
     let mut next = vec![0u32; blocks * nc];
-    let count = |(count, ks): (&mut [u32], &[u32])| {
+    each_block(&mut next, &|_, count, ks| {
         for &k in ks {
             count[k as usize] += 1;
         }
-    };
-    if blocks == 1 {
-        count((&mut next, keys)); // on this thread: no hand-off to a pool
-    } else {
-        next.par_chunks_mut(nc)
-            .zip(keys.par_chunks(size))
-            .for_each(count);
-    }
+    });
     // then each (cell, block)'s first slot: cells in order, blocks in order
     // within a cell (so indices stay in order within a cell)
     let mut start = vec![0u32; nc + 1];
@@ -243,7 +248,7 @@ fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>)
     start[nc] = run;
     let mut sorted = vec![0u32; n];
     let out = Slots(sorted.as_mut_ptr());
-    let scatter = |(b, (next, ks)): (usize, (&mut [u32], &[u32]))| {
+    each_block(&mut next, &|b, next, ks| {
         for (j, &k) in ks.iter().enumerate() {
             let slot = &mut next[k as usize];
             // SAFETY: every (cell, block) owns the slots from its first
@@ -252,17 +257,12 @@ fn counting_sort(keys: &[u32], nc: usize, blocks: usize) -> (Vec<u32>, Vec<u32>)
             unsafe { out.write(*slot as usize, (b * size + j) as u32) };
             *slot += 1;
         }
-    };
-    if blocks == 1 {
-        scatter((0, (&mut next, keys)));
-    } else {
-        next.par_chunks_mut(nc)
-            .zip(keys.par_chunks(size))
-            .enumerate()
-            .for_each(scatter);
-    }
+    });
     (start, sorted)
 }
+
+/// A block's work in [`counting_sort`]: (block, its counts per cell, its keys).
+type BlockFn<'a> = dyn Fn(usize, &mut [u32], &[u32]) + Sync + 'a;
 
 /// `sorted`'s buffer, written by several threads at disjoint slots.
 struct Slots(*mut u32);
