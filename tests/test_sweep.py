@@ -16,7 +16,7 @@ import polars as pl
 import pytest
 import shsph
 from polars.testing import assert_frame_equal
-from shsph import cases
+from shsph import cases, sweep_bench
 from shsph.cli import main
 from shsph.sweep import (
     HISTORY,
@@ -564,13 +564,13 @@ def test_inline_sweep_one_after_another_equals_the_pool(
 ) -> None:
     # the benchmark's "same work, one run after another": the same frame and dataset
     frame, out = reference
-    serial = shsph.sweep(BASE, GRID, executor=SWEEP._Inline(), out=tmp_path)
+    serial = shsph.sweep(BASE, GRID, executor=sweep_bench._Inline(), out=tmp_path)
     assert_frame_equal(serial, frame)
     assert_frame_equal(histories(tmp_path), histories(out))
 
 
 def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
-    frame = SWEEP.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread")
+    frame = sweep_bench.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread")
     assert frame.height == 1
     row = frame.row(0, named=True)
     for col in (
@@ -590,7 +590,9 @@ def test_overhead_benchmark_columns_on_a_tiny_sweep() -> None:
 
 
 def test_overhead_benchmark_without_files_leaves_the_status_columns_null() -> None:
-    frame = SWEEP.overhead_benchmark(runs=2, workers=1, repeats=1, dt=1e-4, executor="thread", files=False)
+    frame = sweep_bench.overhead_benchmark(
+        runs=2, workers=1, repeats=1, dt=1e-4, executor="thread", files=False
+    )
     row = frame.row(0, named=True)
     assert row["files"] is False
     assert row["speedup"] == pytest.approx(row["sequential_s"] / row["parallel_s"])
@@ -602,9 +604,9 @@ def test_overhead_benchmark_without_files_leaves_the_status_columns_null() -> No
 def test_ceiling_gives_each_worker_of_the_kept_pool_one_batch() -> None:
     # the machine's ceiling in the benchmark: started workers, one batch of solves each
     scenes = [r.scene for r in SWEEP.expand(BASE, {"g_level": [200.0, 210.0, 220.0]})]
-    wall = SWEEP._ceiling(scenes, 2, "process")
+    wall = sweep_bench._ceiling(scenes, 2, "process")
     assert wall > 0
     pool, size = SWEEP._KEPT[0]
     assert size == 2
     # each batch is the scenes solved in turn, timed in the worker
-    assert pool.submit(SWEEP._solve_batch, scenes[:1]).result() > 0
+    assert pool.submit(sweep_bench._solve_batch, scenes[:1]).result() > 0

@@ -314,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.suite == "speed":
                 _speed(args)
             elif args.suite == "sweep":
-                from shsph.sweep import overhead_benchmark
+                from shsph.sweep_bench import overhead_benchmark
 
                 kinds = [k.strip() for k in args.executor.split(",") if k.strip()]
                 frame = pl.concat(
