@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import polars as pl
@@ -54,6 +55,12 @@ def test_scaling_and_targets_on_a_tiny_case() -> None:
     # a share of the CPUs' time, or NaN: no /proc/stat, or builds shorter
     # than one clock tick (10 ms), as these are
     assert all(math.isnan(s) or 0 <= s <= 1 for s in steal), steal.to_list()
+    mine = frame.filter(pl.col("code") == "shsph")
+    kernel, busy = mine["build_kernel_fraction"].to_list(), mine["build_cores_busy"].to_list()
+    assert all(math.isnan(k) or 0 <= k <= 1 for k in kernel), kernel
+    # CPU per wall second: more than nothing, never more than the cores (and a little timer slack)
+    assert all(math.isnan(b) or 0 < b <= (os.cpu_count() or 1) + 0.5 for b in busy), busy
+    assert frame.filter(pl.col("code") == "numpy_scipy")["build_kernel_fraction"].is_nan().all()
     goals = speed.targets(frame, {1: 1e10, 2: 2e10}, None, None, None)
     assert goals.height == 7
     assert goals["measured"].is_finite().all()
@@ -119,6 +126,17 @@ def test_timings_repeat_to_min_time_within_the_bounds() -> None:
     times = speed._timings(lambda: calls.append(1), 1, 1e9)
     assert len(times) == speed.MAX_REPEATS  # never past the cap, however short the runs
     assert all(t >= 0 for t in times)
+
+
+def test_cpu_split_from_rusage_readings() -> None:
+    kernel, busy = speed._cpu_split((1.0, 0.5), (4.0, 1.5), 2.0)  # 3 s user, 1 s system in 2 s
+    assert kernel == 0.25
+    assert busy == 2.0
+    assert all(math.isnan(v) for v in speed._cpu_split(None, (4.0, 1.5), 2.0))
+    assert all(math.isnan(v) for v in speed._cpu_split((1.0, 0.5), (1.0, 0.5), 2.0))  # nothing counted
+    use = speed._rusage()
+    if use is not None:  # Unix
+        assert min(use) >= 0
 
 
 def test_steal_fraction_from_cpu_ticks() -> None:

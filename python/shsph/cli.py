@@ -90,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
         "--pysph-resolutions", default="25,50,100", help="PySPH sin-sin resolutions (default 25,50,100)"
     )
     spd.add_argument("--skip", default="", help="comma-separated parts to skip: bessel,pysph,paper,shuffled")
-    bsw = which.add_parser("sweep", help="a sweep of short paper scenes on local workers against a loop")
+    bsw = which.add_parser("sweep", help="a sweep of paper scenes on local workers against a loop")
     bsw.add_argument("--runs", type=int, default=64, help="scenes (default 64)")
     bsw.add_argument("--workers", type=int, default=2, help="workers (default 2)")
     bsw.add_argument(
@@ -101,7 +101,9 @@ def _parser() -> argparse.ArgumentParser:
         "pool kept from an earlier sweep, started before the clock); default all three",
     )
     bsw.add_argument("--repeats", type=int, default=1)
-    bsw.add_argument("--dt", type=float, default=5e-6, help="forward-Euler step, s (default 5e-6: 6e5 steps)")
+    bsw.add_argument(
+        "--dt", type=float, default=1e-6, help="forward-Euler step, s (default 1e-6, the paper's: 3e6 steps)"
+    )
     bsw.add_argument("--out", type=Path, help="write sweep.csv into this directory")
     bsw.add_argument(
         "--no-files",

@@ -89,6 +89,32 @@ def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> flo
     return (after[0] - before[0]) / (after[1] - before[1])
 
 
+def _rusage() -> tuple[float, float] | None:
+    """(user, system) CPU seconds of this process so far, every thread
+    included (``getrusage``; None where the platform has no ``resource``)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    return use.ru_utime, use.ru_stime
+
+
+def _cpu_split(
+    before: tuple[float, float] | None, after: tuple[float, float] | None, wall: float
+) -> tuple[float, float]:
+    """Between two :func:`_rusage` readings ``wall`` seconds apart: the
+    kernel's share of the CPU time (on a fresh operator mostly the page
+    faults of its new memory) and the CPU seconds per wall second (how many
+    cores were kept busy); NaN where unknown or no time was counted."""
+    if before is None or after is None:
+        return math.nan, math.nan
+    user, system = after[0] - before[0], after[1] - before[1]
+    cpu = user + system
+    kernel = system / cpu if cpu > 0 else math.nan
+    return kernel, cpu / wall if wall > 0 and cpu > 0 else math.nan
+
+
 def _median(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> float:
     """The median wall time (s) of ``fn``'s runs (see :func:`_timings`)."""
     return statistics.median(_timings(fn, repeats, min_time))
@@ -133,7 +159,11 @@ def scaling(
     ``build_first_particles_per_s`` (the first of them) and, for shsph,
     ``build_steal_fraction`` (the share of the CPUs' time the host stole
     from this VM during those builds, /proc/stat; NaN where unknown): a
-    build figure with a large one says more about the host than the code."""
+    build figure with a large one says more about the host than the code;
+    ``build_kernel_fraction`` (the kernel's share of this process's CPU time
+    in those builds, ``getrusage``: at 1e7 mostly the page faults of the
+    operator's ~2.8 GB of new memory) and ``build_cores_busy`` (their CPU
+    seconds per wall second)."""
     rows: list[dict[str, Any]] = []
     for n_target in sizes:
         rows += _scale_case(max(4, round(n_target**0.5)), threads, repeats, steps, baseline_max, min_time)
@@ -177,9 +207,10 @@ def _scale_case(
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
         # (the first of them, column build_first_particles_per_s: a one-off build)
-        ticks = _cpu_ticks()
+        ticks, use = _cpu_ticks(), _rusage()
         times = _timings(builder(t), reps, min_time)
         steal = _steal(ticks, _cpu_ticks())
+        kernel, busy = _cpu_split(use, _rusage(), sum(times))
         b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
@@ -189,7 +220,7 @@ def _scale_case(
                 "build_particles_per_s": n / b, "step_updates_per_s": n / a,
                 "interactions_per_s": ops.nnz / a, "bytes_per_particle": ops.memory_bytes / n,
                 "build_repeats": b_reps, "build_first_particles_per_s": n / b_first,
-                "build_steal_fraction": steal,
+                "build_steal_fraction": steal, "build_kernel_fraction": kernel, "build_cores_busy": busy,
             }
         )  # fmt: skip
     assert ops is not None
@@ -227,6 +258,7 @@ def _scale_case(
             "interactions_per_s": lap.nnz / a,
             "bytes_per_particle": (lap.data.nbytes + lap.indices.nbytes + lap.indptr.nbytes) / n,
             "build_repeats": b_reps, "build_steal_fraction": math.nan,
+            "build_kernel_fraction": math.nan, "build_cores_busy": math.nan,
             "build_first_particles_per_s": n / b_first,
         }
     )  # fmt: skip
@@ -519,11 +551,16 @@ def targets(
         )
         add(f"build speed-up vs NumPy (N={nb})", ratio, 60.0)
     steals = [pick("shsph", t, "build_steal_fraction") for t in (1, 2)]
-    add(
-        f"2-thread build speed-up, N={big}", build2 / build1, 1.8,
-        "" if all(math.isnan(s) for s in steals)
-        else "host steal during the 1- / 2-thread builds: " + " / ".join(f"{s:.1%}" for s in steals),
-    )  # fmt: skip
+    kernels = [pick("shsph", t, "build_kernel_fraction") for t in (1, 2)]
+    notes = [
+        f"{what} during the 1- / 2-thread builds: " + " / ".join(f"{v:.1%}" for v in values)
+        for what, values in (("host steal", steals), ("kernel share of the CPU time", kernels))
+        if not all(math.isnan(v) for v in values)
+    ]
+    busy = pick("shsph", 2, "build_cores_busy")
+    if not math.isnan(busy):
+        notes.append(f"cores busy in the 2-thread builds: {busy:.2f}")
+    add(f"2-thread build speed-up, N={big}", build2 / build1, 1.8, "; ".join(notes))
     add(f"explicit step updates/s, 2 threads, N={big}", step2, 8e7)
     add(f"step speed-up vs SciPy CSR, N={big}", step2 / scipy_step, 2.0)
     bpu = float(at.filter(pl.col("code") == "shsph")["bytes_per_particle"][0])

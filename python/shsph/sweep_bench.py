@@ -1,6 +1,6 @@
 """``shsph bench sweep``: what a sweep costs beyond its solves.
 
-:func:`overhead_benchmark` sweeps short paper scenes on a local pool and
+:func:`overhead_benchmark` sweeps paper scenes on a local pool and
 times them against ``shsph.run`` in a loop and against the same sweep one
 run after another (:class:`_Inline`); :func:`_ceiling` is what the machine
 gives two solvers side by side. A benchmark, not a test: it lives apart from
@@ -83,11 +83,11 @@ def overhead_benchmark(
     runs: int = 64,
     workers: int = 2,
     repeats: int = 1,
-    dt: float = 5e-6,
+    dt: float = 1e-6,
     executor: str = "process",
     files: bool = True,
 ) -> pl.DataFrame:
-    """Sweep ``runs`` short paper scenes on ``workers`` local processes against
+    """Sweep ``runs`` paper scenes on ``workers`` local processes against
     running them one after another (``shsph.run`` in a loop, no files).
 
     ``executor``: ``"process"`` (a new local pool, :func:`local_pool`, as a
@@ -104,8 +104,10 @@ def overhead_benchmark(
     (worker_*, speedup_at_worker_speed, pool_start_s) are then null.
 
     The scene: the paper's (29 particles, 3 s) with forward Euler at
-    ``dt`` (default 5 us: 6e5 steps, a fifth of the paper's 3e6), outputs
-    every 10 ms; the grid sweeps g_level.
+    ``dt`` (default 1 us, the paper's own step: 3e6 steps, ~0.4 s a solve
+    on the development VM; 5e-6 gives scenes 5x shorter, whose sweep is
+    dominated more by the workers' start), outputs every 10 ms; the grid
+    sweeps g_level.
     Each repeat measures the one-after-another references (the loop and
     the serial sweep) just before and just after the parallel sweep and
     takes their mean, so that a drift of the machine's speed within the
