@@ -60,7 +60,7 @@ impl<const D: usize> Cloud<D> {
         if points.is_empty() {
             return Err(CoreError::input("points", "the particle set is empty"));
         }
-        if points.len() % D != 0 {
+        if !points.len().is_multiple_of(D) {
             return Err(CoreError::input(
                 "points",
                 format!(

@@ -201,7 +201,10 @@ fn per_particle(field: &str, v: &[f64], n: usize, positive: bool) -> Result<Vec<
 /// reports that). Axes by decreasing extent, the last axis first on a tie.
 fn banded_order(setup: &HeatSetup) -> Option<Vec<usize>> {
     let d = setup.dim;
-    if d == 0 || setup.points.len() % d != 0 || setup.points.iter().any(|x| !x.is_finite()) {
+    if d == 0
+        || !setup.points.len().is_multiple_of(d)
+        || setup.points.iter().any(|x| !x.is_finite())
+    {
         return None;
     }
     let n = setup.points.len() / d;
@@ -312,7 +315,10 @@ impl HeatSolver {
     }
 
     fn build(setup: HeatSetup) -> Result<Self> {
-        if setup.dim == 0 || setup.points.len() % setup.dim != 0 || setup.points.is_empty() {
+        if setup.dim == 0
+            || !setup.points.len().is_multiple_of(setup.dim)
+            || setup.points.is_empty()
+        {
             return Err(CoreError::input(
                 "points",
                 "expected a non-empty (N, dim) array",
@@ -498,6 +504,7 @@ impl HeatSolver {
     /// Rates at state (t, a): dT/dt (K/s) and da/dt into the buffers; the
     /// reaction increment over `dt` is capped at the remaining reactant.
     /// Conduction is included when `conduction`. Returns (released, lost) in W.
+    #[allow(clippy::too_many_arguments)] // the state, the step and three output buffers
     fn rates(
         &self,
         t: &[f64],

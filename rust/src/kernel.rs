@@ -28,8 +28,8 @@ const ERF_2: f64 = 0.995_322_265_018_952_7;
 const E_MINUS_4: f64 = 0.018_315_638_888_734_18;
 
 const LOG2_E: f64 = std::f64::consts::LOG2_E;
-const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 /// 1.5 * 2^52: adding it rounds to the nearest integer
 const ROUND: f64 = 6_755_399_441_055_744.0;
 

@@ -8,6 +8,13 @@
 //! per-particle [`moments`] systems -> [`operators::Stencils`] -> sparse
 //! mat-vecs ([`sparse`]).
 
+// `!(x > 0.0)` is how this crate rejects NaN along with the out-of-range
+// values (a NaN compares false): written so on purpose, not `x <= 0.0`.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// The moment systems and stencils index small fixed-size arrays by the
+// indices of the formulas (phi[1 + a], jac[p][q]); those loops stay as written.
+#![allow(clippy::needless_range_loop)]
+
 pub mod banded;
 pub mod cloud;
 pub mod conduction;

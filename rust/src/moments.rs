@@ -86,9 +86,7 @@ pub fn slot_orders(dim: usize, m: usize) -> Vec<i32> {
 fn monomials<const D: usize, const M: usize>(s: &[f64; D]) -> [f64; M] {
     let mut phi = [0.0; M];
     phi[0] = 1.0;
-    for a in 0..D {
-        phi[1 + a] = s[a];
-    }
+    phi[1..=D].copy_from_slice(s);
     if M > 1 + D {
         let mut k = 1 + 2 * D;
         for a in 0..D {
@@ -171,6 +169,10 @@ impl<'a, const D: usize> Neighbourhood<'a, D> {
     }
 }
 
+/// What [`solve`] gives: the condition number and the scaled inverse, or why
+/// the system failed with its condition number.
+pub type Solved<const M: usize> = std::result::Result<(f64, [[f64; M]; M]), (Failure, f64)>;
+
 /// Solve particle i's order-M system. On success returns the condition number
 /// and the inverse with row m scaled by h_i^-|m| (so that
 /// `w^m_j = sum_k inv[m][k] psi_k(s_j) Vt_j` is in physical units), and
@@ -182,7 +184,7 @@ pub fn solve<const D: usize, const M: usize>(
     nb: &Neighbourhood<'_, D>,
     max_condition: f64,
     scratch: &mut Scratch<M>,
-) -> std::result::Result<(f64, [[f64; M]; M]), (Failure, f64)>
+) -> Solved<M>
 where
     Const<M>: DimMin<Const<M>, Output = Const<M>>,
 {

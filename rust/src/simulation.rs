@@ -550,14 +550,14 @@ impl Simulation {
                 solver, heat_every, ..
             } = &mut self.scene.temperature
             {
-                if self.step % *heat_every == 0 {
+                if self.step.is_multiple_of(*heat_every) {
                     solver.step(*heat_every as f64 * dt)?;
                     self.temp_dirty = true;
                 }
             }
             self.maybe_rebuild()?;
             let recording =
-                self.step % self.scene.output_every == 0 || self.step == self.scene.steps;
+                self.step.is_multiple_of(self.scene.output_every) || self.step == self.scene.steps;
             self.evaluate(recording)?;
             if recording {
                 self.record();
@@ -681,7 +681,7 @@ impl Simulation {
     /// Outputs recorded after `step` steps (t = 0, every `output_every`, the last).
     fn outputs_at(&self, step: u64) -> u64 {
         let every = self.scene.output_every;
-        let last = u64::from(step == self.scene.steps && step % every != 0);
+        let last = u64::from(step == self.scene.steps && !step.is_multiple_of(every));
         1 + step / every + last
     }
 

@@ -47,7 +47,7 @@ fn collinear_points_are_singular_and_fall_back() {
     .unwrap();
     assert!(ops.diagnostics.order_used.iter().all(|&o| o == 0));
     // Shepard reproduces constants
-    let d = ops.derivatives(&vec![3.5; 20]).unwrap();
+    let d = ops.derivatives(&[3.5; 20]).unwrap();
     assert!(d[0].iter().all(|v| (v - 3.5).abs() < 1e-12));
     assert!(d[1].iter().all(|v| *v == 0.0));
 }
@@ -76,9 +76,14 @@ fn fallback_to_order_one_where_the_hessian_is_undetermined() {
         .map(|i| 1.0 + 2.0 * pts[2 * i] - pts[2 * i + 1])
         .collect();
     let d = ops.derivatives(&f).unwrap();
-    for i in n - 3..n {
-        assert!((d[1][i] - 2.0).abs() < 1e-9 && (d[2][i] + 1.0).abs() < 1e-9);
-        assert_eq!(d[3][i], 0.0);
+    let last = n - 3..n;
+    for ((fx, fy), fxx) in d[1][last.clone()]
+        .iter()
+        .zip(&d[2][last.clone()])
+        .zip(&d[3][last])
+    {
+        assert!((fx - 2.0).abs() < 1e-9 && (fy + 1.0).abs() < 1e-9);
+        assert_eq!(*fxx, 0.0);
     }
 }
 

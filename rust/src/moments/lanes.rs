@@ -207,9 +207,7 @@ pub fn solve<L: Lane<W>, const W: usize, const D: usize, const M: usize>(
 fn monomials<L: Lane<W>, const W: usize, const D: usize, const M: usize>(s: &[L; D]) -> [L; M] {
     let mut phi = [L::splat(0.0); M];
     phi[0] = L::splat(1.0);
-    for a in 0..D {
-        phi[1 + a] = s[a];
-    }
+    phi[1..=D].copy_from_slice(s);
     if M > 1 + D {
         let mut k = 1 + 2 * D;
         for a in 0..D {
@@ -404,7 +402,7 @@ mod tests {
                     got[l].err(),
                     want.err()
                 );
-                if want.is_ok() {
+                if let Ok((_, inv)) = &want {
                     ok += 1;
                     // psi: the one-particle solve's bits, then (signed) zeros to
                     // the group's longest
@@ -420,7 +418,6 @@ mod tests {
                         }
                     }
                     // the lane combine has the bits of combined_into
-                    let (_, inv) = want.as_ref().unwrap();
                     let mut c = [[0.0; W]; M];
                     for k in 0..M {
                         c[k][l] = inv[M - 1][k];

@@ -12,6 +12,13 @@ use crate::kernel::KernelKind;
 use crate::operators::{Geometry, IllConditionedPolicy, LaplacianForm, StencilOptions, Stencils};
 use crate::spectrum;
 
+/// A sparse matrix as NumPy arrays (indptr, indices, data), as SciPy's CSR takes them.
+type Csr<'py> = (
+    Bound<'py, PyArray1<u64>>,
+    Bound<'py, PyArray1<u32>>,
+    Bound<'py, PyArray1<f64>>,
+);
+
 /// Compiled MSPH operators on a fixed particle cloud.
 #[pyclass(module = "shsph._core", name = "Operators", frozen)]
 pub struct Operators {
@@ -407,14 +414,7 @@ impl Operators {
     }
 
     /// The Laplacian as CSR arrays (indptr, indices, data), for SciPy.
-    fn laplacian_csr<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<u64>>,
-        Bound<'py, PyArray1<u32>>,
-        Bound<'py, PyArray1<f64>>,
-    )> {
+    fn laplacian_csr<'py>(&self, py: Python<'py>) -> PyResult<Csr<'py>> {
         if self.inner.laplacian.is_empty() {
             return Err(core_err(
                 py,
