@@ -207,10 +207,10 @@ def _scale_case(
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
         # (the first of them, column build_first_particles_per_s: a one-off build)
-        ticks, use = _cpu_ticks(), _rusage()
+        ticks, use, w0 = _cpu_ticks(), _rusage(), time.perf_counter()
         times = _timings(builder(t), reps, min_time)
+        kernel, busy = _cpu_split(use, _rusage(), time.perf_counter() - w0)  # over the same span
         steal = _steal(ticks, _cpu_ticks())
-        kernel, busy = _cpu_split(use, _rusage(), sum(times))
         b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps
