@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import numpy as np
 import polars as pl
@@ -128,15 +129,32 @@ def test_timings_repeat_to_min_time_within_the_bounds() -> None:
     assert all(t >= 0 for t in times)
 
 
-def test_cpu_split_from_rusage_readings() -> None:
-    kernel, busy = speed._cpu_split((1.0, 0.5), (4.0, 1.5), 2.0)  # 3 s user, 1 s system in 2 s
+def test_cpu_split_of_runs() -> None:
+    kernel, busy = speed._cpu_split([(2.0, 0.5), (1.0, 0.5)], 2.0)  # 3 s user, 1 s system in 2 s
     assert kernel == 0.25
     assert busy == 2.0
-    assert all(math.isnan(v) for v in speed._cpu_split(None, (4.0, 1.5), 2.0))
-    assert all(math.isnan(v) for v in speed._cpu_split((1.0, 0.5), (1.0, 0.5), 2.0))  # nothing counted
+    assert all(math.isnan(v) for v in speed._cpu_split([(math.nan, math.nan)], 2.0))
+    assert all(math.isnan(v) for v in speed._cpu_split([(0.0, 0.0)], 2.0))  # nothing counted
+    assert all(math.isnan(v) for v in speed._cpu_split([], 2.0))
     use = speed._rusage()
     if use is not None:  # Unix
         assert min(use) >= 0
+
+
+class _SlowToFree:
+    """A result whose freeing takes 50 ms."""
+
+    def __del__(self) -> None:
+        time.sleep(0.05)
+
+
+def test_timings_stop_the_clock_before_the_result_is_freed() -> None:
+    usage: list[tuple[float, float]] = []
+    times = speed._timings(_SlowToFree, 3, 0.0, usage)
+    assert len(times) == len(usage) == 3
+    # each run is an object's creation (microseconds): its 50 ms free is outside the clock
+    assert max(times) < 0.05, times
+    assert all(len(u) == 2 for u in usage)
 
 
 def test_steal_fraction_from_cpu_ticks() -> None:

@@ -59,13 +59,33 @@ def _again(times: Sequence[float], repeats: int, min_time: float) -> bool:
     return len(times) < max(1, repeats) or (sum(times) < min_time and len(times) < MAX_REPEATS)
 
 
-def _timings(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> list[float]:
-    """Wall times (s) of ``fn``'s runs, in order, as many as :func:`_again` says."""
+def _timings(
+    fn: Callable[[], object],
+    repeats: int,
+    min_time: float = MIN_TIME,
+    usage: list[tuple[float, float]] | None = None,
+) -> list[float]:
+    """Wall times (s) of ``fn``'s runs, in order, as many as :func:`_again`
+    says. Each run's result is dropped after its clock stops: freeing what a
+    run built is not part of it (a 1e7 operator's ~2.8 GB take ~0.1 s to
+    unmap, on one thread, whatever the thread count of the build). With
+    ``usage``, each run's (user, system) CPU seconds (:func:`_rusage`, every
+    thread of this process) are appended to it, (NaN, NaN) where unknown."""
     times: list[float] = []
     while _again(times, repeats, min_time):
+        before = _rusage() if usage is not None else None
         t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
+        result = fn()
+        t1 = time.perf_counter()
+        if usage is not None:
+            after = _rusage()
+            usage.append(
+                (after[0] - before[0], after[1] - before[1])
+                if before is not None and after is not None
+                else (math.nan, math.nan)
+            )
+        del result
+        times.append(t1 - t0)
     return times
 
 
@@ -100,19 +120,17 @@ def _rusage() -> tuple[float, float] | None:
     return use.ru_utime, use.ru_stime
 
 
-def _cpu_split(
-    before: tuple[float, float] | None, after: tuple[float, float] | None, wall: float
-) -> tuple[float, float]:
-    """Between two :func:`_rusage` readings ``wall`` seconds apart: the
-    kernel's share of the CPU time (on a fresh operator mostly the page
-    faults of its new memory) and the CPU seconds per wall second (how many
-    cores were kept busy); NaN where unknown or no time was counted."""
-    if before is None or after is None:
-        return math.nan, math.nan
-    user, system = after[0] - before[0], after[1] - before[1]
+def _cpu_split(usage: Sequence[tuple[float, float]], wall: float) -> tuple[float, float]:
+    """Of runs whose (user, system) CPU seconds are ``usage`` and whose wall
+    times add up to ``wall``: the kernel's share of the CPU time (on a fresh
+    operator mostly the page faults of its new memory) and the CPU seconds
+    per wall second (how many cores they kept busy); NaN where unknown or no
+    time was counted."""
+    user, system = sum(u for u, _ in usage), sum(s for _, s in usage)
     cpu = user + system
-    kernel = system / cpu if cpu > 0 else math.nan
-    return kernel, cpu / wall if wall > 0 and cpu > 0 else math.nan
+    if not (cpu > 0):  # NaN (unknown) or nothing counted
+        return math.nan, math.nan
+    return system / cpu, cpu / wall if wall > 0 else math.nan
 
 
 def _median(fn: Callable[[], object], repeats: int, min_time: float = MIN_TIME) -> float:
@@ -207,10 +225,10 @@ def _scale_case(
         # ~5% up (where the allocator's freed memory lies for the next build)
         ops = None
         # (the first of them, column build_first_particles_per_s: a one-off build)
-        ticks, use, w0 = _cpu_ticks(), _rusage(), time.perf_counter()
-        times = _timings(builder(t), reps, min_time)
-        kernel, busy = _cpu_split(use, _rusage(), time.perf_counter() - w0)  # over the same span
+        ticks, usage = _cpu_ticks(), list[tuple[float, float]]()
+        times = _timings(builder(t), reps, min_time, usage)
         steal = _steal(ticks, _cpu_ticks())
+        kernel, busy = _cpu_split(usage, sum(times))
         b, b_reps, b_first = statistics.median(times), len(times), times[0]
         ops = builder(t)()
         a = _median(functools.partial(solver.advance, steps, dt, threads=t), reps, min_time) / steps

@@ -153,6 +153,17 @@ fn phases(pts: &[f64], h: f64) {
             })
             .unwrap_or(0.0)
     };
+    // CPU seconds of every thread of this process so far (Linux schedstat, ns; 0 elsewhere)
+    let cpu = || -> f64 {
+        let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+            return 0.0;
+        };
+        tasks
+            .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok())
+            .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+            .sum::<f64>()
+            * 1e-9
+    };
     for threads in [1, 2, 1, 2] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -160,13 +171,17 @@ fn phases(pts: &[f64], h: f64) {
             .unwrap();
         pool.install(|| {
             let f0 = faults();
+            let c0 = cpu();
             let (t_cloud, cloud) = timed(|| Cloud::<2>::from_flat(pts, &[h]).unwrap());
             let f1 = faults();
+            let c1 = cpu();
             let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
             let (t_nb, nbrs) = timed(|| cloud.neighbours().unwrap());
             let f2 = faults();
+            let c2 = cpu();
             let (t_vol, vols) = timed(|| cloud.estimate_volumes(&kernel, &nbrs));
             let f3 = faults();
+            let c3 = cpu();
             drop((cloud, nbrs, vols));
             let opts = StencilOptions {
                 derivatives: false,
@@ -174,8 +189,10 @@ fn phases(pts: &[f64], h: f64) {
                 ..Default::default()
             };
             let f4 = faults();
+            let c4 = cpu();
             let (t_all, ops) = timed(|| Stencils::build(pts, 2, &[h], None, opts).unwrap());
             let f5 = faults();
+            let c5 = cpu();
             let (t_drop, _) = timed(|| drop(ops));
             // 4 KiB pages faulted in per particle, as bytes
             let b = |df: f64| 4096.0 * df / n as f64;
@@ -191,6 +208,14 @@ fn phases(pts: &[f64], h: f64) {
                  {t_vol:.3} s, whole build {t_all:.3} s ({:.2e}/s; the rest {:.3} s), drop {t_drop:.3} s",
                 n as f64 / t_all,
                 t_all - t_cloud - t_nb - t_vol
+            );
+            // CPU seconds per wall second in each phase: how many cores it kept busy
+            println!(
+                "  cores busy: cloud {:.2}, neighbours {:.2}, volumes {:.2}, whole build {:.2}",
+                (c1 - c0) / t_cloud,
+                (c2 - c1) / t_nb,
+                (c3 - c2) / t_vol,
+                (c5 - c4) / t_all
             );
         });
     }
