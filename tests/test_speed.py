@@ -52,11 +52,11 @@ def test_scaling_and_targets_on_a_tiny_case() -> None:
     assert (frame["build_first_particles_per_s"] > 0).all()
     for col in ("build_particles_per_s", "step_updates_per_s", "interactions_per_s", "bytes_per_particle"):
         assert (frame[col] > 0).all(), col
-    steal = frame.filter(pl.col("code") == "shsph")["build_steal_fraction"]
+    mine = frame.filter(pl.col("code") == "shsph")
+    steal = mine["build_steal_fraction"]
     # a share of the CPUs' time, or NaN: no /proc/stat, or builds shorter
     # than one clock tick (10 ms), as these are
     assert all(math.isnan(s) or 0 <= s <= 1 for s in steal), steal.to_list()
-    mine = frame.filter(pl.col("code") == "shsph")
     kernel, busy = mine["build_kernel_fraction"].to_list(), mine["build_cores_busy"].to_list()
     assert all(math.isnan(k) or 0 <= k <= 1 for k in kernel), kernel
     # CPU per wall second: more than nothing, never more than the cores (and a little timer slack)
@@ -137,8 +137,7 @@ def test_cpu_split_of_runs() -> None:
     assert all(math.isnan(v) for v in speed._cpu_split([(0.0, 0.0)], 2.0))  # nothing counted
     assert all(math.isnan(v) for v in speed._cpu_split([], 2.0))
     use = speed._rusage()
-    if use is not None:  # Unix
-        assert min(use) >= 0
+    assert all(math.isnan(v) or v >= 0 for v in use)  # NaN only without `resource` (not Unix)
 
 
 class _SlowToFree:

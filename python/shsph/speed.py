@@ -73,19 +73,15 @@ def _timings(
     thread of this process) are appended to it, (NaN, NaN) where unknown."""
     times: list[float] = []
     while _again(times, repeats, min_time):
-        before = _rusage() if usage is not None else None
+        before = _rusage()
         t0 = time.perf_counter()
         result = fn()
         t1 = time.perf_counter()
-        if usage is not None:
-            after = _rusage()
-            usage.append(
-                (after[0] - before[0], after[1] - before[1])
-                if before is not None and after is not None
-                else (math.nan, math.nan)
-            )
+        after = _rusage()
         del result
         times.append(t1 - t0)
+        if usage is not None:
+            usage.append((after[0] - before[0], after[1] - before[1]))
     return times
 
 
@@ -109,13 +105,13 @@ def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> flo
     return (after[0] - before[0]) / (after[1] - before[1])
 
 
-def _rusage() -> tuple[float, float] | None:
+def _rusage() -> tuple[float, float]:
     """(user, system) CPU seconds of this process so far, every thread
-    included (``getrusage``; None where the platform has no ``resource``)."""
+    included (``getrusage``; NaN where the platform has no ``resource``)."""
     try:
         import resource
     except ImportError:
-        return None
+        return math.nan, math.nan
     use = resource.getrusage(resource.RUSAGE_SELF)
     return use.ru_utime, use.ru_stime
 

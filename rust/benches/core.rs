@@ -164,44 +164,44 @@ fn phases(pts: &[f64], h: f64) {
             .sum::<f64>()
             * 1e-9
     };
-    for threads in [1, 2, 1, 2] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
+    // (page faults, CPU seconds) at one instant
+    let probe = || (faults(), cpu());
+    // both pools made once and kept: a dropped pool's threads exit while the
+    // next one runs, and their CPU time would leave the sum above
+    let pools = [1, 2].map(|t| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
             .build()
-            .unwrap();
-        pool.install(|| {
-            let f0 = faults();
-            let c0 = cpu();
+            .unwrap()
+    });
+    for threads in [1, 2, 1, 2] {
+        pools[threads - 1].install(|| {
+            let p0 = probe();
             let (t_cloud, cloud) = timed(|| Cloud::<2>::from_flat(pts, &[h]).unwrap());
-            let f1 = faults();
-            let c1 = cpu();
+            let p1 = probe();
             let kernel = Kernel::new(KernelKind::RevisedGaussian, 2).unwrap();
             let (t_nb, nbrs) = timed(|| cloud.neighbours().unwrap());
-            let f2 = faults();
-            let c2 = cpu();
+            let p2 = probe();
             let (t_vol, vols) = timed(|| cloud.estimate_volumes(&kernel, &nbrs));
-            let f3 = faults();
-            let c3 = cpu();
+            let p3 = probe();
             drop((cloud, nbrs, vols));
             let opts = StencilOptions {
                 derivatives: false,
                 laplacian_form: shsph::operators::LaplacianForm::Msph,
                 ..Default::default()
             };
-            let f4 = faults();
-            let c4 = cpu();
+            let p4 = probe();
             let (t_all, ops) = timed(|| Stencils::build(pts, 2, &[h], None, opts).unwrap());
-            let f5 = faults();
-            let c5 = cpu();
+            let p5 = probe();
             let (t_drop, _) = timed(|| drop(ops));
             // 4 KiB pages faulted in per particle, as bytes
             let b = |df: f64| 4096.0 * df / n as f64;
             println!(
                 "  fresh memory touched, bytes/particle: cloud {:.0}, neighbours {:.0}, volumes {:.0}, whole build {:.0}",
-                b(f1 - f0),
-                b(f2 - f1),
-                b(f3 - f2),
-                b(f5 - f4)
+                b(p1.0 - p0.0),
+                b(p2.0 - p1.0),
+                b(p3.0 - p2.0),
+                b(p5.0 - p4.0)
             );
             println!(
                 "threads {threads}: cloud {t_cloud:.3} s, neighbours {t_nb:.3} s, volumes \
@@ -212,10 +212,10 @@ fn phases(pts: &[f64], h: f64) {
             // CPU seconds per wall second in each phase: how many cores it kept busy
             println!(
                 "  cores busy: cloud {:.2}, neighbours {:.2}, volumes {:.2}, whole build {:.2}",
-                (c1 - c0) / t_cloud,
-                (c2 - c1) / t_nb,
-                (c3 - c2) / t_vol,
-                (c5 - c4) / t_all
+                (p1.1 - p0.1) / t_cloud,
+                (p2.1 - p1.1) / t_nb,
+                (p3.1 - p2.1) / t_vol,
+                (p5.1 - p4.1) / t_all
             );
         });
     }
