@@ -105,14 +105,16 @@ def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> flo
     return (after[0] - before[0]) / (after[1] - before[1])
 
 
-def _rusage() -> tuple[float, float]:
-    """(user, system) CPU seconds of this process so far, every thread
-    included (``getrusage``; NaN where the platform has no ``resource``)."""
+def _rusage(children: bool = False) -> tuple[float, float]:
+    """(user, system) CPU seconds so far of this process, every thread
+    included, or with ``children`` of its waited-for child processes (a
+    process pool's workers once it is shut down); ``getrusage``, NaN where
+    the platform has no ``resource``."""
     try:
         import resource
     except ImportError:
         return math.nan, math.nan
-    use = resource.getrusage(resource.RUSAGE_SELF)
+    use = resource.getrusage(resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF)
     return use.ru_utime, use.ru_stime
 
 

@@ -22,16 +22,15 @@ from shsph.cases import centrifugal_thermite
 from shsph.errors import InputError
 from shsph.run import run
 from shsph.scene import Scene
+from shsph.speed import _rusage
 from shsph.sweep import _read_status, _ready, default_pool, expand, local_pool, sweep
 
 __all__ = ["overhead_benchmark"]
 
 
 def _children_cpu() -> float:
-    import resource
-
-    use = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return use.ru_utime + use.ru_stime
+    """CPU seconds of this process's waited-for children (NaN where unknown)."""
+    return sum(_rusage(children=True))
 
 
 class _Inline(cf.Executor):
