@@ -202,6 +202,32 @@ def test_identical_for_one_and_two_threads():
     pl.testing.assert_frame_equal(a.derivatives(f), b.derivatives(f))
 
 
+def test_core_build_copies_strided_and_large_point_arrays_exactly():
+    """The binding's own copy of the points (which the cloud then keeps, no
+    second copy): a strided array, copied element by element, and one past
+    the parallel copy's threshold (2^20 values, copied in parts on two
+    threads) build the operator of a plain copy built on one thread."""
+    from shsph import _core
+    from shsph.bench import lattice
+
+    flat, dx = lattice(730)  # 532,900 points: 1,065,800 coordinates
+    assert flat.size > 2**20
+    h = np.array([1.2 * dx])
+
+    def build(points: np.ndarray, threads: int) -> _core.Operators:
+        return _core.Operators(points, 2, h, derivatives=False, threads=threads, laplacian_form="msph")
+
+    want = build(flat.copy(), 1).laplacian_csr()
+    spaced = np.zeros(2 * flat.size)
+    spaced[::2] = flat
+    strided = spaced[::2]
+    assert not strided.flags.c_contiguous
+    for points in (flat, strided):
+        got = build(points, 2).laplacian_csr()
+        for a, b in zip(want, got, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_gil_released_during_build():
     pts, dx = jittered_lattice(700, 0.3)
     ticks = 0

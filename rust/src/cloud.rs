@@ -45,6 +45,68 @@ pub(crate) fn first_index(v: &[f64], bad: impl Fn(f64) -> bool + Sync) -> Option
     v.iter().position(|&x| bad(x))
 }
 
+/// Below this many values [`copy_in_parts`] copies on the calling thread
+/// (8 MB: starting a thread costs about as much as copying ~1 MB).
+const COPY_PARALLEL_MIN: usize = 1 << 20;
+
+/// A copy of `src`, made in `parts` parts on as many threads when it is
+/// large: for a caller that must not wait for the rayon pool. The Python
+/// binding copies a caller's array with the GIL held (no Python thread may
+/// change it while it is read), so on scoped OS threads: the kept pool may
+/// be busy with another Python thread's build, and waiting for it would
+/// hold the GIL all that time. A 1e7-point 2D cloud's 160 MB
+/// took ~0.08 s on one thread, all of it serial in a two-thread build. A
+/// part whose thread cannot be started is copied on this one.
+pub fn copy_in_parts(src: &[f64], parts: usize) -> Vec<f64> {
+    if parts < 2 || src.len() < COPY_PARALLEL_MIN {
+        return src.to_vec();
+    }
+    // zeroed by calloc: the pages are faulted in by the threads that write them
+    let mut out = vec![0.0; src.len()];
+    let size = src.len().div_ceil(parts);
+    let unstarted: Vec<usize> = std::thread::scope(|s| {
+        let mut pieces = out.chunks_mut(size).zip(src.chunks(size)).enumerate();
+        let first = pieces.next();
+        let unstarted = pieces
+            .filter_map(|(k, (dst, from))| {
+                std::thread::Builder::new()
+                    .spawn_scoped(s, move || dst.copy_from_slice(from))
+                    .err()
+                    .map(|_| k)
+            })
+            .collect();
+        if let Some((_, (dst, from))) = first {
+            dst.copy_from_slice(from);
+        }
+        unstarted
+    });
+    for k in unstarted {
+        let end = ((k + 1) * size).min(src.len());
+        out[k * size..end].copy_from_slice(&src[k * size..end]);
+    }
+    out
+}
+
+/// Flat row-major coordinates (N x D) for [`Cloud::from_coordinates`]:
+/// borrowed, and copied into the cloud, or owned, and moved into it (a
+/// binding that has already copied a caller's array saves a second copy:
+/// 160 MB at 1e7 points in 2D).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Coordinates<'a> {
+    Borrowed(&'a [f64]),
+    Owned(Vec<f64>),
+}
+
+impl Coordinates<'_> {
+    /// The coordinates, x_0, y_0, x_1, ...
+    pub fn as_slice(&self) -> &[f64] {
+        match self {
+            Self::Borrowed(s) => s,
+            Self::Owned(v) => v,
+        }
+    }
+}
+
 /// Particles in D dimensions with their smoothing lengths h (one per particle).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cloud<const D: usize> {
@@ -55,23 +117,31 @@ pub struct Cloud<const D: usize> {
 }
 
 impl<const D: usize> Cloud<D> {
-    /// Validate flat row-major `points` (N x D) and `h` (length 1, broadcast, or N).
+    /// Validate flat row-major `points` (N x D) and `h` (length 1, broadcast,
+    /// or N); the points are copied into the cloud.
     pub fn from_flat(points: &[f64], h: &[f64]) -> Result<Self> {
-        if points.is_empty() {
+        Self::from_coordinates(Coordinates::Borrowed(points), h)
+    }
+
+    /// [`Cloud::from_flat`] on borrowed or owned coordinates: owned ones become
+    /// the cloud's points without a copy (the same checks and errors).
+    pub fn from_coordinates(points: Coordinates<'_>, h: &[f64]) -> Result<Self> {
+        let flat = points.as_slice();
+        if flat.is_empty() {
             return Err(CoreError::input("points", "the particle set is empty"));
         }
-        if !points.len().is_multiple_of(D) {
+        if !flat.len().is_multiple_of(D) {
             return Err(CoreError::input(
                 "points",
                 format!(
                     "{} coordinates is not a multiple of the dimension {D}",
-                    points.len()
+                    flat.len()
                 ),
             ));
         }
         // the first bad coordinate in row-major order, whatever the thread count
-        if let Some(pos) = first_index(points, |v| !v.is_finite() || v.abs() > MAX_MAGNITUDE) {
-            let (i, k, v) = (pos / D, pos % D, points[pos]);
+        if let Some(pos) = first_index(flat, |v| !v.is_finite() || v.abs() > MAX_MAGNITUDE) {
+            let (i, k, v) = (pos / D, pos % D, flat[pos]);
             let why = if !v.is_finite() {
                 format!("coordinate is {v}; positions must be finite")
             } else {
@@ -79,12 +149,22 @@ impl<const D: usize> Cloud<D> {
             };
             return Err(CoreError::input(format!("points[{i}, {k}]"), why));
         }
-        let n = points.len() / D;
-        let pts: Vec<[f64; D]> = collect_indexed(n, |i| {
-            let mut p = [0.0; D];
-            p.copy_from_slice(&points[D * i..D * (i + 1)]);
-            p
-        });
+        let n = flat.len() / D;
+        let copy = |flat: &[f64]| -> Vec<[f64; D]> {
+            collect_indexed(n, |i| {
+                let mut p = [0.0; D];
+                p.copy_from_slice(&flat[D * i..D * (i + 1)]);
+                p
+            })
+        };
+        let pts = match points {
+            Coordinates::Borrowed(flat) => copy(flat),
+            // the same bytes: N x D f64 are N [f64; D] (a capacity that is
+            // not a whole number of points is copied instead)
+            Coordinates::Owned(v) => {
+                bytemuck::allocation::try_cast_vec(v).unwrap_or_else(|(_, v)| copy(&v))
+            }
+        };
         let given = h.len();
         let h = broadcast_positive("h", h, n)?;
         if let Some(i) = first_index(&h, |x| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&x)) {
@@ -289,7 +369,7 @@ pub fn check_field(field: &str, v: &[f64], n: usize) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{broadcast, Cloud, PARALLEL_MIN};
+    use super::{broadcast, copy_in_parts, Cloud, Coordinates, COPY_PARALLEL_MIN, PARALLEL_MIN};
     use crate::kernel::{Kernel, KernelKind};
 
     /// Above the serial threshold, validation still names the first bad entry
@@ -340,6 +420,52 @@ mod tests {
                 let e = broadcast("v", &v, n, true).unwrap_err().to_string();
                 assert!(e.contains("v[0]") && e.contains("positive"), "{e}");
             });
+        }
+    }
+
+    /// Owned coordinates give the cloud of borrowed ones, moved in without a
+    /// copy when their capacity is a whole number of points (copied when it
+    /// is not), and the same errors.
+    #[test]
+    fn owned_coordinates_give_the_cloud_of_borrowed_ones() {
+        for n in [7, 2 * PARALLEL_MIN + 3] {
+            let flat: Vec<f64> = (0..3 * n).map(|k| (k as f64).sin()).collect();
+            let h = [0.5];
+            let borrowed = Cloud::<3>::from_flat(&flat, &h).unwrap();
+            let owned = flat.clone();
+            let at = owned.as_ptr() as usize;
+            let moved = Cloud::<3>::from_coordinates(Coordinates::Owned(owned), &h).unwrap();
+            assert_eq!(moved, borrowed);
+            assert_eq!(moved.points.as_ptr() as usize, at, "moved, not copied");
+            let mut odd = Vec::with_capacity(3 * n + 1); // not whole points
+            odd.extend_from_slice(&flat);
+            let copied = Cloud::<3>::from_coordinates(Coordinates::Owned(odd), &h).unwrap();
+            assert_eq!(copied, borrowed);
+            let mut bad = flat.clone();
+            bad[3 * (n / 2) + 2] = f64::INFINITY;
+            let owned_err = Cloud::<3>::from_coordinates(Coordinates::Owned(bad.clone()), &h);
+            assert_eq!(owned_err, Cloud::<3>::from_flat(&bad, &h));
+            let e = owned_err.unwrap_err().to_string();
+            assert!(e.contains(&format!("points[{}, 2]", n / 2)), "{e}");
+            let short = Coordinates::Owned(flat[..3 * n - 1].to_vec());
+            let e = Cloud::<3>::from_coordinates(short, &h)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("not a multiple of the dimension 3"), "{e}");
+        }
+        let e = Cloud::<2>::from_coordinates(Coordinates::Owned(Vec::new()), &[1.0]);
+        assert!(e.unwrap_err().to_string().contains("empty"));
+    }
+
+    /// The copy in parts is the input, for any number of parts, on both
+    /// sides of its serial threshold and for lengths that do not split evenly.
+    #[test]
+    fn copies_in_parts_are_exact() {
+        for n in [0, 5, COPY_PARALLEL_MIN - 1, COPY_PARALLEL_MIN + 3] {
+            let src: Vec<f64> = (0..n).map(|k| k as f64 * 0.5 - 7.0).collect();
+            for parts in [0, 1, 2, 3, 7] {
+                assert_eq!(copy_in_parts(&src, parts), src, "n = {n}, parts = {parts}");
+            }
         }
     }
 

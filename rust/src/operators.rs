@@ -10,7 +10,7 @@
 use nalgebra::{Const, DimMin};
 use rayon::prelude::*;
 
-use crate::cloud::{broadcast_positive, check_field, Cloud};
+use crate::cloud::{broadcast_positive, check_field, Cloud, Coordinates};
 use crate::error::{CoreError, Result};
 use crate::kernel::{Kernel, KernelKind};
 use crate::moments::lanes::{self, LANES};
@@ -201,6 +201,27 @@ impl Stencils {
         options: StencilOptions,
         skip: Option<&[bool]>,
     ) -> Result<Self> {
+        Self::build_from(
+            Coordinates::Borrowed(points),
+            dim,
+            h,
+            volumes,
+            options,
+            skip,
+        )
+    }
+
+    /// [`Self::build_rows`] on borrowed or owned coordinates: owned ones
+    /// become the cloud's points without a copy (a binding's own copy of a
+    /// caller's array).
+    pub fn build_from(
+        points: Coordinates<'_>,
+        dim: usize,
+        h: &[f64],
+        volumes: Option<&[f64]>,
+        options: StencilOptions,
+        skip: Option<&[bool]>,
+    ) -> Result<Self> {
         derivative_names(dim, options.order)?;
         match (dim, options.order) {
             (1, 1) => Self::build_dim::<1, 2>(points, h, volumes, options, skip),
@@ -213,7 +234,7 @@ impl Stencils {
     }
 
     fn build_dim<const D: usize, const M: usize>(
-        points: &[f64],
+        points: Coordinates<'_>,
         h: &[f64],
         volumes: Option<&[f64]>,
         options: StencilOptions,
@@ -234,7 +255,7 @@ impl Stencils {
                 format!("value is {}; it must exceed 1", options.max_condition),
             ));
         }
-        let cloud = Cloud::<D>::from_flat(points, h)?;
+        let cloud = Cloud::<D>::from_coordinates(points, h)?;
         if let Some(s) = skip.filter(|s| s.len() != cloud.len()) {
             return Err(CoreError::input(
                 "skip",

@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::errors::{core_err, detached};
+use crate::cloud::{copy_in_parts, Coordinates};
 use crate::error::CoreError;
 use crate::kernel::KernelKind;
 use crate::operators::{Geometry, IllConditionedPolicy, LaplacianForm, StencilOptions, Stencils};
@@ -140,6 +141,14 @@ impl Workers {
         })
     }
 
+    /// How many threads a call's work runs on.
+    pub(crate) fn threads(&self) -> usize {
+        match self {
+            Self::Pool { pool, .. } => pool.current_num_threads(),
+            Self::Caller => 1,
+        }
+    }
+
     /// Where this call runs, resolved with the GIL held (the kept pools'
     /// lock is only taken with it): an object's pool made before a fork has
     /// no threads in the child, which gets (and keeps) its own; a thread
@@ -264,12 +273,17 @@ impl Operators {
         let options = parse().map_err(|e| core_err(py, e))?;
         let n = points.len()? / dim.max(1);
         let workers = Workers::new(threads, n).map_err(|e| core_err(py, e))?;
-        // copy once into owned buffers, then work without the GIL
-        let points = points.as_array().to_vec();
+        // copy once into owned buffers (the points become the cloud's own),
+        // then work without the GIL
+        let points = match points.as_slice() {
+            Ok(flat) => copy_in_parts(flat, workers.threads()),
+            Err(_) => points.as_array().to_vec(), // not contiguous
+        };
         let h = h.as_array().to_vec();
         let volumes = volumes.map(|v| v.as_array().to_vec());
         let inner = detached(py, &workers, move || {
-            Stencils::build(&points, dim, &h, volumes.as_deref(), options)
+            let points = Coordinates::Owned(points);
+            Stencils::build_from(points, dim, &h, volumes.as_deref(), options, None)
         })?;
         Ok(Self { inner, workers })
     }
