@@ -111,6 +111,72 @@ def test_periodic_checkpoints_and_resume_twice(tmp_path, monkeypatch):
     assert not list(ck.parent.glob(".*tmp"))  # no temporary file left behind
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_just_after_the_temporary_file_is_opened(tmp_path, monkeypatch):
+    """A SIGINT that reaches Python right after the checkpoint's temporary file
+    was created (before the code that would remove it on error) is held until
+    the checkpoint is written whole: the run stops there, partial, with a
+    complete checkpoint that resumes to the uninterrupted run, and no
+    temporary file left behind."""
+    import os
+    import signal
+
+    scene = shsph.cases.centrifugal_thermite(t_end=0.01)
+    full = shsph.run(scene)
+    ck = tmp_path / "c.npz"
+    real_open, fired = os.open, []
+
+    def open_then_sigint(path, *args, **kwargs):
+        fd = real_open(path, *args, **kwargs)
+        if str(path).endswith(".tmp") and not fired:
+            fired.append(path)
+            signal.raise_signal(signal.SIGINT)  # Python's handler runs as this call returns
+        return fd
+
+    monkeypatch.setattr(os, "open", open_then_sigint)
+    with pytest.warns(RuntimeWarning, match="interrupted at step 3000"):
+        res = shsph.run(scene, checkpoint=ck, checkpoint_every=3000)
+    monkeypatch.undo()
+    assert fired
+    assert res.partial
+    assert not list(tmp_path.glob(".*tmp"))
+    with np.load(ck, allow_pickle=False) as npz:
+        assert "meta" in npz.files
+    final = shsph.run(scene, checkpoint=ck, resume=True)
+    assert final.diagnostics["resumed_from_step"] == 3000
+    assert_bitwise_equal(final.history, full.history)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("maker", ["mkdtemp", "mkstemp"])
+def test_ctrl_c_just_after_a_temporary_name_is_made(tmp_path, monkeypatch, maker):
+    """The same moment for ``Result.write``'s temporary directory and the
+    sweep's atomic writes (``tempfile.mkdtemp`` / ``mkstemp``): Ctrl-C stops
+    the write and nothing temporary is left behind."""
+    import functools
+    import signal
+    import tempfile
+
+    sweep_module = sys.modules["shsph.sweep"]
+    result = shsph.run(shsph.cases.centrifugal_thermite(t_end=0.002))
+    real = getattr(tempfile, maker)
+
+    def make_then_sigint(*args, **kwargs):
+        made = real(*args, **kwargs)
+        signal.raise_signal(signal.SIGINT)
+        return made
+
+    if maker == "mkdtemp":
+        write = functools.partial(result.write, tmp_path, figures=False)
+    else:
+        write = functools.partial(sweep_module._write_json, tmp_path / "doc.json", {"a": 1})
+    monkeypatch.setattr(tempfile, maker, make_then_sigint)
+    with pytest.raises(KeyboardInterrupt):
+        write()
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_seconds_interval(tmp_path, monkeypatch):
     scene = shsph.cases.centrifugal_thermite(t_end=0.05)
     seen = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -9,11 +10,14 @@ import math
 import os
 import secrets
 import shutil
+import signal
 import struct
 import sys
 import tempfile
+import threading
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,7 +81,7 @@ class Result:
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".shsph-", dir=out))
+        tmp: Path | None = None
         written = []
         from shsph import __version__
 
@@ -87,6 +91,8 @@ class Result:
             "shsph.version": __version__,
         }
         try:
+            with _interrupt_held():  # the directory is named before Ctrl-C can strike
+                tmp = Path(tempfile.mkdtemp(prefix=".shsph-", dir=out))
             self.history.write_parquet(tmp / "history.parquet", metadata=meta)
             self.summary.with_columns(partial=pl.lit(self.partial)).write_csv(tmp / "summary.csv")
             names = ["history.parquet", "summary.csv"]
@@ -98,7 +104,8 @@ class Result:
                 os.replace(tmp / name, out / name)
                 written.append(out / name)
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
         return written
 
 
@@ -444,16 +451,41 @@ def _write_checkpoint(path: Path, sim: _core.Simulation, fingerprint: dict[str, 
     path.parent.mkdir(parents=True, exist_ok=True)
     # a fresh name beside the target (same file system: os.replace is atomic), mode 0o666 & ~umask
     tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    with _interrupt_held():
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, allow_pickle=False, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+@contextlib.contextmanager
+def _interrupt_held() -> Iterator[None]:
+    """Ctrl-C during the block is held until the block ends, then raised as
+    KeyboardInterrupt: a checkpoint is written whole or not at all. (Python
+    raises KeyboardInterrupt between bytecodes, so one arriving just after
+    ``os.open`` returned, before the ``try``, left the temporary file behind.)
+    Only where Python's own handler is installed, in the main thread (the one
+    that receives KeyboardInterrupt); a write that fails raises its own error."""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, allow_pickle=False, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        raise KeyboardInterrupt
 
 
 def _read_checkpoint(path: Path, fingerprint: dict[str, str]) -> dict[str, Any]:

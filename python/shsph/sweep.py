@@ -79,7 +79,7 @@ import polars as pl
 from shsph.cases import PIPE_INNER_RADIUS, paper_temperature_history
 from shsph.errors import InputError
 from shsph.materials import ALUMINA_SOLIDUS, paper_materials
-from shsph.run import run
+from shsph.run import _interrupt_held, run
 from shsph.scene import PrescribedTemperature, Scene, Spin
 
 __all__ = [
@@ -402,13 +402,16 @@ class Task:
 
 
 def _atomic(path: Path, write: Callable[[Path], object]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp: str | None = None
     try:
+        with _interrupt_held():  # the file is named before Ctrl-C can strike
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            os.close(fd)
         write(Path(tmp))
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
