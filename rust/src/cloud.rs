@@ -56,8 +56,11 @@ const COPY_PARALLEL_MIN: usize = 1 << 20;
 /// be busy with another Python thread's build, and waiting for it would
 /// hold the GIL all that time. A 1e7-point 2D cloud's 160 MB
 /// took ~0.08 s on one thread, all of it serial in a two-thread build. A
-/// part whose thread cannot be started is copied on this one.
+/// part whose thread cannot be started is copied on this one. At most one
+/// part per core (a pool may have been asked for more threads than cores).
 pub fn copy_in_parts(src: &[f64], parts: usize) -> Vec<f64> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let parts = parts.min(cores);
     if parts < 2 || src.len() < COPY_PARALLEL_MIN {
         return src.to_vec();
     }
