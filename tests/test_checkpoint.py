@@ -111,8 +111,19 @@ def test_periodic_checkpoints_and_resume_twice(tmp_path, monkeypatch):
     assert not list(ck.parent.glob(".*tmp"))  # no temporary file left behind
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler, as in an interactive session (a process
+    started from a background job, as CI may be, inherits SIGINT ignored)."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-def test_ctrl_c_just_after_the_temporary_file_is_opened(tmp_path, monkeypatch):
+def test_ctrl_c_just_after_the_temporary_file_is_opened(tmp_path, monkeypatch, python_sigint):
     """A SIGINT that reaches Python right after the checkpoint's temporary file
     was created (before the code that would remove it on error) is held until
     the checkpoint is written whole: the run stops there, partial, with a
@@ -149,7 +160,7 @@ def test_ctrl_c_just_after_the_temporary_file_is_opened(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("maker", ["mkdtemp", "mkstemp"])
-def test_ctrl_c_just_after_a_temporary_name_is_made(tmp_path, monkeypatch, maker):
+def test_ctrl_c_just_after_a_temporary_name_is_made(tmp_path, monkeypatch, maker, python_sigint):
     """The same moment for ``Result.write``'s temporary directory and the
     sweep's atomic writes (``tempfile.mkdtemp`` / ``mkstemp``): Ctrl-C stops
     the write and nothing temporary is left behind."""
