@@ -46,13 +46,23 @@ class _Inline(cf.Executor):
         return fut
 
 
-def _solve_batch(scenes: Sequence[Scene]) -> float:
-    """Solve ``scenes`` one after another in this process (no files); the wall
-    seconds. A task of :func:`_ceiling`."""
+def _loop(scenes: Sequence[Scene]) -> tuple[float, float, list[float]]:
+    """``shsph.run`` on every scene in turn in this process (no files): wall
+    seconds, CPU seconds of this process, and each solve's wall seconds."""
+    solves = []
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for s in scenes:
+        t1 = time.perf_counter()
         run(s, progress=False)
-    return time.perf_counter() - t0
+        solves.append(time.perf_counter() - t1)
+    return time.perf_counter() - t0, time.process_time() - c0, solves
+
+
+def _solve_batch(scenes: Sequence[Scene]) -> float:
+    """Solve ``scenes`` one after another (:func:`_loop`); the wall seconds.
+    A task of :func:`_ceiling`."""
+    return _loop(scenes)[0]
 
 
 def _ceiling(scenes: Sequence[Scene], workers: int, executor: str) -> float:
@@ -147,17 +157,6 @@ def overhead_benchmark(
     grid = {"g_level": [200.0 + 2.5 * k for k in range(runs)]}
     rows = []
 
-    def loop(scenes: Sequence[Scene]) -> tuple[float, float, list[float]]:
-        """``shsph.run`` on every scene in turn: wall s, CPU s, each solve's wall s."""
-        solves = []
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        for s in scenes:
-            t1 = time.perf_counter()
-            run(s, progress=False)
-            solves.append(time.perf_counter() - t1)
-        return time.perf_counter() - t0, time.process_time() - c0, solves
-
     def serial() -> float:
         """The same sweep (files and all, unless ``files=False``), one run after another here: wall s."""
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-serial-") as tmp:
@@ -173,7 +172,7 @@ def overhead_benchmark(
         # the one-after-another references are measured before and after the
         # parallel sweep and averaged: this VM's speed drifts (1.6x within
         # minutes), and a drift during one repeat then reaches both sides alike
-        before, cpu_before, solves = loop(scenes)
+        before, cpu_before, solves = _loop(scenes)
         serial_before = serial()
         with tempfile.TemporaryDirectory(prefix="shsph-sweep-bench-") as tmp:
             if executor == "warm":
@@ -201,7 +200,7 @@ def overhead_benchmark(
             st = [_read_status(Path(tmp) / r.path) or {} for r in planned] if files else []
         assert frame["status"].eq("ok").all()
         serial_after = serial()
-        after, cpu_after, solves_after = loop(scenes)
+        after, cpu_after, solves_after = _loop(scenes)
         solves += solves_after
         solve_mean = sum(solves) / len(solves)  # both loops' solves
         sequential = (before + after) / 2
@@ -234,7 +233,7 @@ def overhead_benchmark(
                 "cpu_overhead_ms": None if warm else 1e3 * (parallel_cpu - sequential_cpu) / runs,
                 "ceiling_s": ceiling,
                 "ceiling_speedup": sequential / ceiling,
-                "of_ceiling": (sequential / parallel) / (sequential / ceiling),
+                "of_ceiling": ceiling / parallel,  # speedup / ceiling_speedup
             }
         )
     nullable = (

@@ -76,14 +76,10 @@ fn fallback_to_order_one_where_the_hessian_is_undetermined() {
         .map(|i| 1.0 + 2.0 * pts[2 * i] - pts[2 * i + 1])
         .collect();
     let d = ops.derivatives(&f).unwrap();
-    let last = n - 3..n;
-    for ((fx, fy), fxx) in d[1][last.clone()]
-        .iter()
-        .zip(&d[2][last.clone()])
-        .zip(&d[3][last])
-    {
-        assert!((fx - 2.0).abs() < 1e-9 && (fy + 1.0).abs() < 1e-9);
-        assert_eq!(*fxx, 0.0);
+    #[allow(clippy::needless_range_loop)] // one particle's f_x, f_y, f_xx at a time
+    for i in n - 3..n {
+        assert!((d[1][i] - 2.0).abs() < 1e-9 && (d[2][i] + 1.0).abs() < 1e-9);
+        assert_eq!(d[3][i], 0.0);
     }
 }
 
