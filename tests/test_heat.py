@@ -366,3 +366,29 @@ def test_the_quartic_laplacian_at_too_small_h_falls_back_to_the_default_rows():
     assert np.array_equal(quartic, default)
     wide = shsph.Operators(pts, 1.6 * dx, laplacian="quartic").laplacian(values)
     assert not np.array_equal(wide, shsph.Operators(pts, 1.6 * dx).laplacian(values))
+
+
+def test_a_fixed_mask_may_be_any_array_or_sequence_of_flags():
+    # a bool array goes to the core as it is, other masks flag by flag: the
+    # same bits whichever is given; a mask of the wrong length names `fixed`
+    side = 14
+    pts = lattice(0.0, 1.0, 0.0, 1.0, 1 / side)
+    x, y = pts[:, 0], pts[:, 1]
+    edge = (x < 1e-9) | (x > 1 - 1e-9) | (y < 1e-9) | (y > 1 - 1e-9)
+    init = 300.0 + 50.0 * np.sin(np.pi * x) * np.sin(np.pi * y)
+    k = 1.0 + x  # not uniform: every conduction form scales its rows
+    wide = np.zeros(2 * len(edge), dtype=bool)
+    wide[::2] = edge
+    for laplacian in ("default", "msph", "brookshaw"):
+        temps = []
+        for mask in (edge, list(edge), edge.astype(np.int64), wide[::2], [int(f) for f in edge]):
+            prob = HeatProblem(pts, 1.2 / side, 1.0, 1.0, k, init, fixed=mask, laplacian=laplacian)
+            temps.append(prob.solve(1e-3, 1e-5, "forward_euler")[0])
+        assert np.all(temps[0][edge] == init[edge]), laplacian
+        assert not np.all(temps[0] == init), laplacian
+        for t in temps[1:]:
+            assert np.array_equal(t, temps[0]), laplacian
+    for short in (edge[:-1], list(edge[:-1])):
+        with pytest.raises(shsph.InputError) as info:
+            HeatProblem(pts, 1.2 / side, 1.0, 1.0, k, init, fixed=short).solver()
+        assert info.value.field == "fixed"

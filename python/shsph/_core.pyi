@@ -108,7 +108,7 @@ class HeatSolver:
         kernel: str = "revised_gaussian",
         laplacian: str = "default",
         reaction: tuple[float, float, float, float] | None = None,
-        fixed: list[bool] | None = None,
+        fixed: npt.NDArray[np.bool_] | list[bool] | None = None,
         area_per_volume: npt.NDArray[np.float64] | None = None,
         h_conv: npt.NDArray[np.float64] | None = None,
         emissivity: npt.NDArray[np.float64] | None = None,

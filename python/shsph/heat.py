@@ -188,7 +188,11 @@ class HeatProblem:
         if p.ndim not in (1, 2) or p.shape[0] == 0:
             raise InputError(f"points: expected (N,) or (N, D), got shape {p.shape}", "points")
         n = p.shape[0]
-        fixed = None if self.fixed is None else [bool(x) for x in np.asarray(self.fixed).ravel()]
+        fixed: npt.NDArray[np.bool_] | list[bool] | None = None
+        if self.fixed is not None:
+            mask = np.asarray(self.fixed).ravel()
+            # a bool array goes as it is (1e7 flags one by one took ~0.3 s)
+            fixed = np.ascontiguousarray(mask) if mask.dtype == np.bool_ else [bool(x) for x in mask]
         area = None if self.area_per_volume is None else _arr("area_per_volume", self.area_per_volume, n)
         return _core.HeatSolver(
             np.ascontiguousarray(p).ravel(),

@@ -199,9 +199,7 @@ def _scale_case(
     h = np.array([H_RATIO * dx])
     one = np.ones(1)
     t0 = 1.0 + np.sin(np.pi * flat[0::2]) * np.sin(np.pi * flat[1::2])
-    solver = _core.HeatSolver(
-        flat, 2, h, one, one, one, t0, np.zeros(1), laplacian="msph", fixed=fixed.tolist()
-    )
+    solver = _core.HeatSolver(flat, 2, h, one, one, one, t0, np.zeros(1), laplacian="msph", fixed=fixed)
     dt = 0.5 * solver.stability()["stable_dt_explicit"]
     solver.advance(2, dt)  # warm: the stability check runs once
     rows = []
@@ -308,7 +306,7 @@ def shuffled(
             t0 = 1.0 + np.sin(np.pi * p[:, 0]) * np.sin(np.pi * p[:, 1])
             make = functools.partial(
                 _core.HeatSolver, np.ascontiguousarray(p.ravel()), 2, h, one, one, one, t0, np.zeros(1),
-                laplacian="msph", fixed=fixed[idx].tolist(),
+                laplacian="msph", fixed=fixed[idx],
             )  # fmt: skip
             build = _median(make, repeats, min_time)
             solver = make()
@@ -359,7 +357,7 @@ def _baseline_decay(n: int, t_end: float) -> dict[str, Any]:
     h = np.array([H_RATIO * dx])
     one = np.ones(1)
     probe = _core.HeatSolver(
-        flat, 2, h, one, one, one, one, np.zeros(1), geometry="axisymmetric", fixed=fixed.tolist()
+        flat, 2, h, one, one, one, one, np.zeros(1), geometry="axisymmetric", fixed=fixed
     )
     stable = probe.stability()["stable_dt_explicit"]
     ops = _core.Operators(flat, 2, h, derivatives=False, geometry="axisymmetric", laplacian_form="default")

@@ -110,30 +110,33 @@ impl Conduction {
                 let st = Stencils::build_rows(points, dim, h, None, opts, skip)?;
                 let mut weights = st.laplacian;
                 let (off, idx) = (st.neighbours.offsets(), st.neighbours.indices());
-                for i in 0..st.neighbours.len() {
+                // row by row, in parallel (each row alone: the same bits)
+                crate::sparse::for_each_row(off, &mut weights, |i, row| {
                     if msph {
                         // k_i times the MSPH Laplacian
-                        for w in &mut weights[off[i]..off[i + 1]] {
+                        for w in row {
                             *w *= conductivity[i];
                         }
-                        continue;
+                        return;
                     }
                     // sum_j w_ij k_ij (T_j - T_i), k_ij the harmonic mean
                     let mut diag = 0.0;
-                    let mut diag_slot = off[i];
-                    for k in off[i]..off[i + 1] {
-                        let j = idx[k] as usize;
+                    let mut diag_slot = 0;
+                    for (k, &j) in idx[off[i]..off[i + 1]].iter().enumerate() {
+                        let j = j as usize;
                         if j == i {
                             diag_slot = k;
                             continue;
                         }
                         let kij = 2.0 * conductivity[i] * conductivity[j]
                             / (conductivity[i] + conductivity[j]).max(f64::MIN_POSITIVE);
-                        weights[k] *= kij;
-                        diag -= weights[k];
+                        row[k] *= kij;
+                        diag -= row[k];
                     }
-                    weights[diag_slot] = diag;
-                }
+                    if let Some(w) = row.get_mut(diag_slot) {
+                        *w = diag; // (every row holds its own particle)
+                    }
+                });
                 Ok(Self {
                     neighbours: st.neighbours,
                     volumes: st.volumes,

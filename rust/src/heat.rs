@@ -20,13 +20,14 @@
 //! [`CoreError::Numerical`]. SI units: K, s, m, J/kg, W/(m K), J/mol.
 
 use crate::banded::{self, BandedLu};
-use crate::cloud::broadcast;
+use crate::cloud::{broadcast, collect_indexed, first_index};
 use crate::conduction::{Conduction, ConductionForm};
 use crate::dissection::{self, SparseLu, Symbolic};
 use crate::error::{CoreError, Result};
 use crate::operators::StencilOptions;
 use crate::rheology::GAS_CONSTANT;
 use crate::spectrum::{self, Spectrum};
+use rayon::prelude::*;
 use std::sync::{Arc, OnceLock};
 
 mod explicit;
@@ -201,32 +202,56 @@ fn per_particle(field: &str, v: &[f64], n: usize, positive: bool) -> Result<Vec<
 /// reports that). Axes by decreasing extent, the last axis first on a tie.
 fn banded_order(setup: &HeatSetup) -> Option<Vec<usize>> {
     let d = setup.dim;
-    if d == 0
-        || !setup.points.len().is_multiple_of(d)
-        || setup.points.iter().any(|x| !x.is_finite())
-    {
+    let p = &setup.points;
+    if d == 0 || !p.len().is_multiple_of(d) || first_index(p, |x| !x.is_finite()).is_some() {
         return None;
     }
-    let n = setup.points.len() / d;
-    let extent = |a: usize| {
-        let c = setup.points.iter().skip(a).step_by(d);
-        c.clone().fold(f64::NEG_INFINITY, |m, &x| m.max(x))
-            - c.fold(f64::INFINITY, |m, &x| m.min(x))
+    let n = p.len() / d;
+    // every axis's extent, once (min and max: the same for any split);
+    // in parallel blocks for a large cloud (1e7 points: ~0.1 s on one thread)
+    let bounds = |pts: &[f64]| {
+        let mut b = vec![(f64::INFINITY, f64::NEG_INFINITY); d];
+        for q in pts.chunks_exact(d) {
+            for (a, (lo, hi)) in b.iter_mut().enumerate() {
+                (*lo, *hi) = (lo.min(q[a]), hi.max(q[a]));
+            }
+        }
+        b
     };
+    let merge = |x: Vec<(f64, f64)>, y: Vec<(f64, f64)>| {
+        x.iter()
+            .zip(&y)
+            .map(|(a, b)| (a.0.min(b.0), a.1.max(b.1)))
+            .collect()
+    };
+    let b = if n < crate::cloud::PARALLEL_MIN {
+        bounds(p)
+    } else {
+        p.par_chunks(d * 4096)
+            .map(bounds)
+            .reduce(|| bounds(&[]), merge)
+    };
+    let extent: Vec<f64> = b.iter().map(|(lo, hi)| hi - lo).collect();
     let mut axes: Vec<usize> = (0..d).rev().collect();
-    axes.sort_by(|&a, &b| extent(b).total_cmp(&extent(a))); // stable: ties keep the last axis first
-    let p = &setup.points;
+    axes.sort_by(|&a, &b| extent[b].total_cmp(&extent[a])); // stable: ties keep the last axis first
     let key = |i: usize, j: usize| {
         axes.iter()
             .map(|&a| p[i * d + a].total_cmp(&p[j * d + a]))
             .find(|o| o.is_ne())
             .unwrap_or(std::cmp::Ordering::Equal)
     };
-    if (1..n).all(|i| key(i - 1, i).is_le()) {
+    let sorted = if n < crate::cloud::PARALLEL_MIN {
+        (1..n).all(|i| key(i - 1, i).is_le())
+    } else {
+        (1..n).into_par_iter().all(|i| key(i - 1, i).is_le())
+    };
+    if sorted {
         return None;
     }
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&i, &j| key(i, j)); // stable: coincident points keep their order
+    // stable (coincident points keep their order), so its result is unique:
+    // the same for any thread count
+    order.par_sort_by(|&i, &j| key(i, j));
     Some(order)
 }
 
@@ -330,10 +355,10 @@ impl HeatSolver {
         let k = per_particle("conductivity", &setup.conductivity, n, false)?;
         let t = per_particle("initial", &setup.initial, n, true)?;
         let a = per_particle("conversion", &setup.conversion, n, false)?;
-        if let Some((i, x)) = a.iter().enumerate().find(|(_, x)| **x > 1.0) {
+        if let Some(i) = first_index(&a, |x| x > 1.0) {
             return Err(CoreError::input(
                 format!("conversion[{i}]"),
-                format!("value is {x}; must be <= 1"),
+                format!("value is {}; must be <= 1", a[i]),
             ));
         }
         if let Some(r) = setup.reaction {
@@ -373,10 +398,10 @@ impl HeatSolver {
         let l = setup.losses;
         let h_conv = per_particle("losses.h_conv", &l.h_conv, n, false)?;
         let emissivity = per_particle("losses.emissivity", &l.emissivity, n, false)?;
-        if let Some((i, e)) = emissivity.iter().enumerate().find(|(_, e)| **e > 1.0) {
+        if let Some(i) = first_index(&emissivity, |e| e > 1.0) {
             return Err(CoreError::input(
                 format!("losses.emissivity[{i}]"),
-                format!("value is {e}; must be in [0, 1]"),
+                format!("value is {}; must be in [0, 1]", emissivity[i]),
             ));
         }
         if !(l.ambient.is_finite() && l.ambient > 0.0) {
@@ -399,11 +424,12 @@ impl HeatSolver {
             Some(&fixed),
         )?;
         let axi = setup.options.geometry == crate::operators::Geometry::Axisymmetric;
-        let measure = (0..n)
-            .map(|i| ops.volumes[i] * if axi { setup.points[2 * i] } else { 1.0 })
-            .collect();
-        let inv_cap = (0..n).map(|i| 1.0 / (rho[i] * cp[i])).collect();
-        let bandwidth = explicit::bandwidth(ops.neighbours.offsets(), ops.neighbours.indices());
+        let measure = collect_indexed(n, |i| {
+            ops.volumes[i] * if axi { setup.points[2 * i] } else { 1.0 }
+        });
+        let inv_cap = collect_indexed(n, |i| 1.0 / (rho[i] * cp[i]));
+        let bandwidth =
+            crate::sparse::bandwidth(ops.neighbours.offsets(), ops.neighbours.indices());
         Ok(Self {
             measure,
             inv_cap,
@@ -1248,6 +1274,44 @@ mod tests {
         assert_eq!(p.initial, vec![1.0, 2.0, 3.0]);
         assert_eq!(p.fixed, vec![false, false, true]);
         assert_eq!(p.rho, vec![1.0]);
+    }
+
+    /// A cloud past the parallel threshold (a 240 x 150 lattice, 36000
+    /// points, shuffled by a fixed permutation; a few coincident pairs):
+    /// its order is the stable sort's by the long axis, then the other,
+    /// whatever the thread count; listed that way it needs none.
+    #[test]
+    fn a_large_cloud_is_ordered_as_the_serial_stable_sort_orders_it() {
+        let (nx, ny) = (240usize, 150usize);
+        let n = nx * ny;
+        let mut pts = Vec::with_capacity(2 * n);
+        for k in 0..n {
+            let m = (k * 7919 + 13) % n; // 7919 is prime to n: a permutation
+            let (i, j) = (m % nx, m / nx);
+            // every 1000th point sits on its successor's x: ties in the key
+            let x = if m % 1000 == 0 { i + 1 } else { i };
+            pts.extend([x as f64 * 0.1, j as f64 * 0.1]);
+        }
+        let key = |a: usize, b: usize| {
+            pts[2 * a]
+                .total_cmp(&pts[2 * b])
+                .then(pts[2 * a + 1].total_cmp(&pts[2 * b + 1]))
+        };
+        let mut serial: Vec<usize> = (0..n).collect();
+        serial.sort_by(|&a, &b| key(a, b));
+        for threads in [1, 2, 3] {
+            let got =
+                crate::sparse::on_threads(threads, || banded_order(&setup_of(pts.clone(), 2)));
+            assert_eq!(got.as_deref(), Some(&serial[..]), "{threads} threads");
+        }
+        let sorted: Vec<f64> = serial
+            .iter()
+            .flat_map(|&k| [pts[2 * k], pts[2 * k + 1]])
+            .collect();
+        assert_eq!(
+            crate::sparse::on_threads(2, || banded_order(&setup_of(sorted, 2))),
+            None
+        );
     }
 
     #[test]

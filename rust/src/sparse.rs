@@ -146,6 +146,59 @@ pub fn update(out: &mut [f64], f: impl Fn(usize, f64) -> f64 + Sync) {
     }
 }
 
+/// `f(i, row_i)` for every row of a CSR array `data` laid out by `offsets`
+/// (row i is `data[offsets[i]..offsets[i + 1]]`), in parallel blocks of
+/// [`ROWS`] rows (in one thread for a short list): each row is changed by
+/// its own call alone, so the result is the same for any thread count. A
+/// 1e7-particle Laplacian's 2e8 weights took ~0.4 s to scale on one thread.
+pub fn for_each_row(offsets: &[usize], data: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync) {
+    let n = offsets.len().saturating_sub(1);
+    let block = |first: usize, rows: &[usize], piece: &mut [f64]| {
+        let base = rows[0];
+        for (k, w) in rows.windows(2).enumerate() {
+            f(first + k, &mut piece[w[0] - base..w[1] - base]);
+        }
+    };
+    if n <= ROWS {
+        block(0, offsets, &mut data[offsets[0]..offsets[n]]);
+        return;
+    }
+    let bounds: Vec<usize> = (0..=n.div_ceil(ROWS))
+        .map(|c| offsets[(c * ROWS).min(n)])
+        .collect();
+    // (split_by reads only the bounds' differences)
+    split_by(&mut data[bounds[0]..], &bounds, 1)
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(c, piece)| {
+            let first = c * ROWS;
+            block(first, &offsets[first..=(first + ROWS).min(n)], piece);
+        });
+}
+
+/// The largest |j - i| over a CSR pattern (its bandwidth), rows scanned in
+/// parallel blocks (a maximum: the same for any thread count).
+pub fn bandwidth(offsets: &[usize], indices: &[u32]) -> usize {
+    let n = offsets.len().saturating_sub(1);
+    let rows = |first: usize, last: usize| {
+        let mut bw = 0usize;
+        for i in first..last {
+            for &j in &indices[offsets[i]..offsets[i + 1]] {
+                bw = bw.max((j as usize).abs_diff(i));
+            }
+        }
+        bw
+    };
+    if n <= ROWS {
+        return rows(0, n);
+    }
+    (0..n.div_ceil(ROWS))
+        .into_par_iter()
+        .map(|c| rows(c * ROWS, ((c + 1) * ROWS).min(n)))
+        .max()
+        .unwrap_or(0)
+}
+
 /// Split `data` into consecutive mutable pieces, piece c covering
 /// `bounds[c] * stride .. bounds[c + 1] * stride`.
 pub fn split_by<'a, T>(data: &'a mut [T], bounds: &[usize], stride: usize) -> Vec<&'a mut [T]> {
@@ -217,6 +270,55 @@ mod tests {
                 (f64::from_bits(bits[0]) - plain).abs() <= 1e-14 * scale.max(1.0),
                 "n = {n}"
             );
+        }
+    }
+
+    /// A CSR pattern of `n` rows with 0 to 6 entries each (empty rows
+    /// included), column j = i + (k * 37 % 11) - 5 clipped to the rows.
+    fn pattern(n: usize) -> (Vec<usize>, Vec<u32>) {
+        let mut offsets = vec![0];
+        let mut indices = Vec::new();
+        for i in 0..n {
+            for k in 0..(i * 7 % 13) % 7 {
+                indices.push((i + k * 37 % 11).saturating_sub(5).min(n - 1) as u32);
+            }
+            offsets.push(indices.len());
+        }
+        (offsets, indices)
+    }
+
+    /// Every row is visited once, with its own index and exactly its own
+    /// entries, on one block and on many, on any thread count; the
+    /// bandwidth is the brute-force maximum.
+    #[test]
+    fn row_by_row_visits_each_row_once_and_the_bandwidth_is_the_largest_offset() {
+        for n in [1, 5, ROWS, ROWS + 1, 3 * ROWS + 17] {
+            let (offsets, indices) = pattern(n);
+            let expected: Vec<f64> = (0..n)
+                .flat_map(|i| (offsets[i]..offsets[i + 1]).map(move |k| (i * 1000 + k) as f64))
+                .collect();
+            let brute = (0..n)
+                .flat_map(|i| {
+                    indices[offsets[i]..offsets[i + 1]]
+                        .iter()
+                        .map(move |&j| (j as usize).abs_diff(i))
+                })
+                .max()
+                .unwrap_or(0);
+            for threads in [1, 2, 3] {
+                let mut data = vec![-1.0; indices.len()];
+                let bw = on_threads(threads, || {
+                    for_each_row(&offsets, &mut data, |i, row| {
+                        for (k, w) in row.iter_mut().enumerate() {
+                            assert_eq!(*w, -1.0, "row {i} visited twice");
+                            *w = (i * 1000 + offsets[i] + k) as f64;
+                        }
+                    });
+                    bandwidth(&offsets, &indices)
+                });
+                assert_eq!(data, expected, "n = {n}, {threads} threads");
+                assert_eq!(bw, brute, "n = {n}, {threads} threads");
+            }
         }
     }
 }

@@ -476,17 +476,6 @@ impl HeatSolver {
     }
 }
 
-/// The largest |j - i| over a CSR pattern (its bandwidth).
-pub(super) fn bandwidth(offsets: &[usize], indices: &[u32]) -> usize {
-    let mut bw = 0usize;
-    for i in 0..offsets.len().saturating_sub(1) {
-        for &j in &indices[offsets[i]..offsets[i + 1]] {
-            bw = bw.max((j as usize).abs_diff(i));
-        }
-    }
-    bw
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -540,7 +529,7 @@ mod tests {
     fn every_block_of_a_pass_has_the_bits_of_single_steps_on_both_lane_paths() {
         let n = 3000;
         let (offsets, indices, w, fixed, inv_cap, t0) = banded(n);
-        let bw = bandwidth(&offsets, &indices);
+        let bw = crate::sparse::bandwidth(&offsets, &indices);
         assert_eq!(bw, 7);
         let dt = 0.3;
         // s single steps with the scalar row, as fused_step does them

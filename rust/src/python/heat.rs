@@ -6,7 +6,8 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 
 use super::errors::{core_err, detached, lock};
-use super::operators::Workers;
+use super::operators::{owned, Workers};
+use crate::cloud::copy_in_parts;
 use crate::conduction::ConductionForm;
 use crate::error::CoreError;
 use crate::heat::{HeatSetup, HeatSolver as Core, Integrator, Losses, Reaction};
@@ -14,6 +15,23 @@ use crate::kernel::KernelKind;
 use crate::operators::{Geometry, StencilOptions};
 use crate::spectrum::Spectrum;
 use pyo3::types::PyDict;
+
+/// Boolean flags per particle: a NumPy bool array (copied as it is) or any
+/// sequence of bools (converted one by one).
+#[derive(FromPyObject)]
+pub enum Flags<'py> {
+    Array(PyReadonlyArray1<'py, bool>),
+    List(Vec<bool>),
+}
+
+impl Flags<'_> {
+    fn into_vec(self) -> Vec<bool> {
+        match self {
+            Self::Array(a) => a.as_array().to_vec(),
+            Self::List(v) => v,
+        }
+    }
+}
 
 /// The heat balance (6) on a particle cloud, marched by forward Euler.
 #[pyclass(module = "shsph._core", name = "HeatSolver", frozen)]
@@ -160,7 +178,7 @@ impl HeatSolver {
         kernel: &str,
         laplacian: &str,
         reaction: Option<(f64, f64, f64, f64)>,
-        fixed: Option<Vec<bool>>,
+        fixed: Option<Flags<'_>>,
         area_per_volume: Option<PyReadonlyArray1<'_, f64>>,
         h_conv: Option<PyReadonlyArray1<'_, f64>>,
         emissivity: Option<PyReadonlyArray1<'_, f64>>,
@@ -177,37 +195,40 @@ impl HeatSolver {
             ))
         };
         let (options, form) = parse().map_err(|e| core_err(py, e))?;
-        let pts = points.as_array().to_vec();
-        let hv = h.as_array().to_vec();
-        let h_mean = hv.iter().sum::<f64>() / hv.len().max(1) as f64;
+        // every array copied once with the GIL held, a large one in parts
+        // (a 1e7-point cloud's serial copies were ~0.25 s of a 4.5 s build)
+        let workers =
+            Workers::new(None, points.len()? / dim.max(1)).map_err(|e| core_err(py, e))?;
+        let parts = workers.threads();
+        let copy = |a: PyReadonlyArray1<'_, f64>| owned(&a, parts);
+        let pts = copy(points);
+        let h = copy(h);
+        let h_mean = h.iter().sum::<f64>() / h.len().max(1) as f64;
         let setup = HeatSetup {
-            points: pts.clone(),
+            points: copy_in_parts(&pts, parts),
             dim,
-            h: h.as_array().to_vec(),
+            h,
             options,
             form,
-            rho: rho.as_array().to_vec(),
-            cp: heat_capacity.as_array().to_vec(),
-            conductivity: conductivity.as_array().to_vec(),
-            initial: initial.as_array().to_vec(),
-            conversion: conversion.as_array().to_vec(),
+            rho: copy(rho),
+            cp: copy(heat_capacity),
+            conductivity: copy(conductivity),
+            initial: copy(initial),
+            conversion: copy(conversion),
             reaction: reaction.map(|(heat, k0, activation, order)| Reaction {
                 heat,
                 k0,
                 activation,
                 order,
             }),
-            fixed: fixed.unwrap_or_default(),
-            area_per_volume: area_per_volume
-                .map(|a| a.as_array().to_vec())
-                .unwrap_or_default(),
+            fixed: fixed.map(Flags::into_vec).unwrap_or_default(),
+            area_per_volume: area_per_volume.map(copy).unwrap_or_default(),
             losses: Losses {
-                h_conv: h_conv.map_or(vec![0.0], |a| a.as_array().to_vec()),
-                emissivity: emissivity.map_or(vec![0.0], |a| a.as_array().to_vec()),
+                h_conv: h_conv.map_or(vec![0.0], copy),
+                emissivity: emissivity.map_or(vec![0.0], copy),
                 ambient,
             },
         };
-        let workers = Workers::new(None, pts.len() / dim.max(1)).map_err(|e| core_err(py, e))?;
         let inner = detached(py, &workers, move || Core::new(setup))?;
         Ok(Self {
             inner: Mutex::new(inner),

@@ -13,6 +13,17 @@ use crate::kernel::KernelKind;
 use crate::operators::{Geometry, IllConditionedPolicy, LaplacianForm, StencilOptions, Stencils};
 use crate::spectrum;
 
+/// A caller's array as an owned vector, copied with the GIL held (no Python
+/// thread may change it meanwhile): a contiguous one in `parts` parts on as
+/// many threads once it is large ([`copy_in_parts`]), any other element by
+/// element.
+pub(super) fn owned(a: &PyReadonlyArray1<'_, f64>, parts: usize) -> Vec<f64> {
+    match a.as_slice() {
+        Ok(flat) => copy_in_parts(flat, parts),
+        Err(_) => a.as_array().to_vec(), // not contiguous
+    }
+}
+
 /// A sparse matrix as NumPy arrays (indptr, indices, data), as SciPy's CSR takes them.
 type Csr<'py> = (
     Bound<'py, PyArray1<u64>>,
@@ -275,12 +286,10 @@ impl Operators {
         let workers = Workers::new(threads, n).map_err(|e| core_err(py, e))?;
         // copy once into owned buffers (the points become the cloud's own),
         // then work without the GIL
-        let points = match points.as_slice() {
-            Ok(flat) => copy_in_parts(flat, workers.threads()),
-            Err(_) => points.as_array().to_vec(), // not contiguous
-        };
-        let h = h.as_array().to_vec();
-        let volumes = volumes.map(|v| v.as_array().to_vec());
+        let parts = workers.threads();
+        let points = owned(&points, parts);
+        let h = owned(&h, parts);
+        let volumes = volumes.map(|v| owned(&v, parts));
         let inner = detached(py, &workers, move || {
             let points = Coordinates::Owned(points);
             Stencils::build_from(points, dim, &h, volumes.as_deref(), options, None)
