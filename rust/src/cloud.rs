@@ -59,9 +59,14 @@ const COPY_PARALLEL_MIN: usize = 1 << 20;
 /// part whose thread cannot be started is copied on this one. At most one
 /// part per core (a pool may have been asked for more threads than cores).
 pub fn copy_in_parts(src: &[f64], parts: usize) -> Vec<f64> {
+    if parts < 2 || src.len() < COPY_PARALLEL_MIN {
+        return src.to_vec();
+    }
+    // (asked only here: it reads the process's CPU affinity and cgroup
+    // quota, tens of microseconds, as much as a small problem's whole copy)
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let parts = parts.min(cores);
-    if parts < 2 || src.len() < COPY_PARALLEL_MIN {
+    if parts < 2 {
         return src.to_vec();
     }
     // zeroed by calloc: the pages are faulted in by the threads that write them
