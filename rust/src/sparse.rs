@@ -153,6 +153,9 @@ pub fn update(out: &mut [f64], f: impl Fn(usize, f64) -> f64 + Sync) {
 /// 1e7-particle Laplacian's 2e8 weights took ~0.4 s to scale on one thread.
 pub fn for_each_row(offsets: &[usize], data: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync) {
     let n = offsets.len().saturating_sub(1);
+    if n == 0 {
+        return; // (no rows, or not even the leading offset)
+    }
     let block = |first: usize, rows: &[usize], piece: &mut [f64]| {
         let base = rows[0];
         for (k, w) in rows.windows(2).enumerate() {
@@ -292,6 +295,9 @@ mod tests {
     /// bandwidth is the brute-force maximum.
     #[test]
     fn row_by_row_visits_each_row_once_and_the_bandwidth_is_the_largest_offset() {
+        for_each_row(&[], &mut [], |_, _| unreachable!());
+        for_each_row(&[0], &mut [], |_, _| unreachable!());
+        assert_eq!(bandwidth(&[], &[]), 0);
         for n in [1, 5, ROWS, ROWS + 1, 3 * ROWS + 17] {
             let (offsets, indices) = pattern(n);
             let expected: Vec<f64> = (0..n)
