@@ -190,9 +190,9 @@ class HeatProblem:
         n = p.shape[0]
         fixed: npt.NDArray[np.bool_] | list[bool] | None = None
         if self.fixed is not None:
-            mask = np.asarray(self.fixed).ravel()
+            mask = np.asarray(self.fixed).ravel()  # (contiguous: ravel copies a strided one)
             # a bool array goes as it is (1e7 flags one by one took ~0.3 s)
-            fixed = np.ascontiguousarray(mask) if mask.dtype == np.bool_ else [bool(x) for x in mask]
+            fixed = mask if mask.dtype == np.bool_ else [bool(x) for x in mask]
         area = None if self.area_per_volume is None else _arr("area_per_volume", self.area_per_volume, n)
         return _core.HeatSolver(
             np.ascontiguousarray(p).ravel(),
