@@ -31,6 +31,7 @@ use rayon::prelude::*;
 use std::sync::{Arc, OnceLock};
 
 mod explicit;
+mod groups;
 
 /// Largest cloud a sparse factor of the implicit system is tried on: its
 /// ordering and pattern cost ~0.05 s at 26k particles and grow as n log n,
@@ -175,6 +176,8 @@ pub struct HeatSolver {
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
+    /// the multi-step kernel's row groups, built on its first pass
+    groups: Option<groups::Groups>,
     /// scratch: SSP-RK3's stage temperatures and conversions
     stages: [Vec<f64>; 4],
     /// scratch: dT/dt and da/dt of the current stage
@@ -412,7 +415,7 @@ impl HeatSolver {
         }
         // the stencils last: every cheap check first (and a renumbered
         // setup's error is reported by rebuilding in the input's order)
-        let ops = Conduction::build(
+        let mut ops = Conduction::build(
             setup.form,
             &setup.points,
             setup.dim,
@@ -423,6 +426,10 @@ impl HeatSolver {
             // small cloud's build (one-sided stencils, the slow path)
             Some(&fixed),
         )?;
+        // rows in index order: a lattice's interior rows then share one
+        // shape, which the multi-step kernel runs four rows at a time
+        // (every computation of the solver reads this one order)
+        ops.neighbours.sort_rows(&mut ops.weights);
         let axi = setup.options.geometry == crate::operators::Geometry::Axisymmetric;
         let measure = collect_indexed(n, |i| {
             ops.volumes[i] * if axi { setup.points[2 * i] } else { 1.0 }
@@ -441,6 +448,7 @@ impl HeatSolver {
             energy: OnceLock::new(),
             t_next: Vec::new(),
             halo: Vec::new(),
+            groups: None,
             stages: Default::default(),
             lap: vec![0.0; n],
             rate_t: vec![0.0; n],

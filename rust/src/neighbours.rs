@@ -10,7 +10,8 @@
 //! cloud's bounding box holds at most a few cells per particle, and a hash map
 //! otherwise (clustered clouds with outliers), so memory stays O(N).
 //! The order of each particle's neighbours is fixed (cell by cell, then by
-//! index), so the list is identical for any number of threads.
+//! index), so the list is identical for any number of threads;
+//! [`NeighbourList::sort_rows`] puts each row in index order.
 
 use std::collections::HashMap;
 
@@ -74,6 +75,46 @@ impl NeighbourList {
     /// Bytes held by the list.
     pub fn memory_bytes(&self) -> usize {
         self.offsets.len() * std::mem::size_of::<usize>() + self.indices.len() * 4
+    }
+
+    /// Sort each row's neighbours by index, moving `data` (one value per
+    /// pair, e.g. a stencil's weights) along with them: rows that are
+    /// translates of one another (a lattice's interior) then list their
+    /// neighbours at the same offsets, which the explicit heat kernel
+    /// vectorises across rows ([`crate::heat`]). Rows in parallel blocks,
+    /// each sorted alone (an insertion sort: rows are short and come in
+    /// sorted runs, one per cell), so the result is the same for any thread
+    /// count. Panics if `data` is not one value per pair.
+    pub fn sort_rows(&mut self, data: &mut [f64]) {
+        assert_eq!(
+            data.len(),
+            self.indices.len(),
+            "one value per neighbour pair"
+        );
+        let n = self.len();
+        let offsets = &self.offsets;
+        let bounds: Vec<usize> = (0..=n.div_ceil(CHUNK))
+            .map(|c| offsets[(c * CHUNK).min(n)])
+            .collect();
+        let pieces = crate::sparse::split_by(&mut self.indices, &bounds, 1);
+        let values = crate::sparse::split_by(data, &bounds, 1);
+        let sort = |(c, (idx, val)): (usize, (&mut [u32], &mut [f64]))| {
+            let first = c * CHUNK;
+            let base = offsets[first];
+            for i in first..(first + CHUNK).min(n) {
+                let (s, e) = (offsets[i] - base, offsets[i + 1] - base);
+                insertion_sort(&mut idx[s..e], &mut val[s..e]);
+            }
+        };
+        if n <= PARALLEL_MIN {
+            pieces.into_iter().zip(values).enumerate().for_each(sort);
+        } else {
+            pieces
+                .into_par_iter()
+                .zip(values)
+                .enumerate()
+                .for_each(sort);
+        }
     }
 
     /// The reference O(N^2) search, for tests.
@@ -202,6 +243,22 @@ impl NeighbourList {
         }
         indices.shrink_to_fit();
         Self { offsets, indices }
+    }
+}
+
+/// Sort `idx` ascending, applying the same moves to `val` (the indices of
+/// a row are distinct, so the order is unique).
+fn insertion_sort(idx: &mut [u32], val: &mut [f64]) {
+    for k in 1..idx.len() {
+        let (j, v) = (idx[k], val[k]);
+        let mut m = k;
+        while m > 0 && idx[m - 1] > j {
+            idx[m] = idx[m - 1];
+            val[m] = val[m - 1];
+            m -= 1;
+        }
+        idx[m] = j;
+        val[m] = v;
     }
 }
 
@@ -567,5 +624,43 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Sorted rows hold the same pairs, each row in index order with its
+    /// values moved along, for any thread count (below and above the
+    /// parallel threshold, ragged last chunk), and an empty list stays empty.
+    #[test]
+    fn sorted_rows_carry_their_values_for_any_thread_count() {
+        let mut next = crate::testing::uniform(5);
+        for n in [1500, PARALLEL_MIN + 3 * CHUNK + 17] {
+            let pts: Vec<[f64; 2]> = (0..n).map(|_| [next(), next()]).collect();
+            let radius = vec![2.5 / (n as f64).sqrt(); n];
+            let list = NeighbourList::build(&pts, &radius).unwrap();
+            // each pair's value names the pair
+            let tag = |i: usize, j: u32| (i * n) as f64 + j as f64;
+            let values: Vec<f64> = (0..n)
+                .flat_map(|i| list.of(i).iter().map(move |&j| tag(i, j)))
+                .collect();
+            let want = sorted_rows(&list);
+            assert!(want.iter().zip(0..n).any(|(r, i)| r != list.of(i)));
+            for threads in 1..=3 {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let (mut sorted, mut data) = (list.clone(), values.clone());
+                pool.install(|| sorted.sort_rows(&mut data));
+                assert_eq!(sorted.offsets, list.offsets);
+                for (i, row) in want.iter().enumerate() {
+                    assert_eq!(sorted.of(i), &row[..], "n {n}, row {i}");
+                    let (a, b) = (sorted.offsets[i], sorted.offsets[i + 1]);
+                    let tags: Vec<f64> = row.iter().map(|&j| tag(i, j)).collect();
+                    assert_eq!(data[a..b], tags[..], "n {n}, row {i}");
+                }
+            }
+        }
+        let mut empty = NeighbourList::brute_force::<2>(&[], &[]);
+        empty.sort_rows(&mut []);
+        assert!(empty.is_empty() && empty.nnz() == 0);
     }
 }

@@ -15,9 +15,13 @@
 //! side of it (its halo), so the blocks need no synchronisation; s is the
 //! largest step count whose halos stay within 1/8 of a block.
 //!
-//! On x86_64 CPUs with AVX2 the fused pass runs one row's four accumulators in
-//! one register (and gathers the neighbours' values with one instruction): the
-//! same additions in the same order, so the same bits as the portable code.
+//! The pass takes rows four at a time: a group of four rows with one stencil
+//! shape (see [`super::groups`]; every interior group of a lattice) runs in
+//! the lanes of a vector, each lane doing its row's additions in the row
+//! kernel's order, with the neighbours' values and the weights read by plain
+//! vector loads. Any other row runs alone, with its four accumulators in one
+//! register and its neighbours' values gathered (on x86_64 CPUs with AVX2,
+//! one instruction per four). Both give the portable code's bits.
 //!
 //! Every row's value is computed by the same arithmetic in the same order
 //! whatever the blocking or the thread count, so results are bit-for-bit
@@ -27,6 +31,7 @@
 
 use rayon::prelude::*;
 
+use super::groups::{Groups, GROUP};
 use super::{HeatSolver, Integrator, STEFAN_BOLTZMANN};
 use crate::error::{CoreError, Result};
 use crate::lane::{Lane, Portable};
@@ -124,6 +129,8 @@ struct Pass<'a> {
     offsets: &'a [usize],
     indices: &'a [u32],
     w: &'a [f64],
+    /// the shared groups of the same pattern
+    groups: &'a Groups,
     fixed: &'a [bool],
     inv_cap: &'a [f64],
     dt: f64,
@@ -140,6 +147,7 @@ impl<'a> Pass<'a> {
         offsets: &'a [usize],
         indices: &'a [u32],
         w: &'a [f64],
+        groups: &'a Groups,
         fixed: &'a [bool],
         inv_cap: &'a [f64],
         dt: f64,
@@ -151,6 +159,7 @@ impl<'a> Pass<'a> {
             offsets.len() == n + 1
                 && offsets[n] == indices.len()
                 && indices.len() == w.len()
+                && groups.len() == n / GROUP
                 && inv_cap.len() == n
                 && (2..=PASS).contains(&steps)
         );
@@ -159,6 +168,7 @@ impl<'a> Pass<'a> {
             offsets,
             indices,
             w,
+            groups,
             fixed,
             inv_cap,
             dt,
@@ -217,16 +227,71 @@ impl<'a> Pass<'a> {
         }
     }
 
-    /// The wavefront over one block: at front f, step 0 computes row f and
-    /// step k row f - k lag, whose neighbours' step-(k-1) values (rows up to
-    /// f - k lag + bw) are done and still in cache. The lag is the bandwidth
-    /// plus [`SLACK`] rows, so a step never waits on a value the step before
-    /// it has only just computed. Step k covers the rows within (s - 1 - k)
-    /// bandwidths of the block (clipped to the cloud).
+    /// Rows `r..r + 4` (group `r / 4`, shared: entries `e` of the groups)
+    /// after one step from `src` (rows `base..`), written to `out`; false if
+    /// one is invalid. Lane l does row r + l's arithmetic in [`Self::one`]'s
+    /// order: its four accumulators take the products of neighbours k = l',
+    /// l' + 4, ... (one vector per accumulator), then the tail, combined as
+    /// [`row_lanes`] does.
+    #[inline(always)]
+    fn four<L: Lane<4>>(
+        &self,
+        src: &[f64],
+        base: usize,
+        r: usize,
+        e: std::ops::Range<usize>,
+        out: &mut [f64],
+    ) -> bool {
+        debug_assert!(
+            r.is_multiple_of(GROUP) && e == self.groups.entries(r / GROUP) && out.len() == GROUP
+        );
+        debug_assert!(r >= base && r + GROUP <= base + src.len());
+        // SAFETY: `e` indexes `first` and, four times over, `weights` (built
+        // together); rows r..r + 4 < n, and row r + l's k-th neighbour is
+        // j + l for row r's k-th neighbour j: the row kernel reads the same
+        // values, which the caller guarantees lie in `src` (see [`row`])
+        unsafe {
+            let c = e.len();
+            let origin = src.as_ptr().wrapping_sub(base);
+            let idx = self.groups.first.as_ptr().add(e.start);
+            let wt = self.groups.weights.as_ptr().add(GROUP * e.start);
+            let term = |k: usize| {
+                let v = L::load(origin.wrapping_add(*idx.add(k) as usize));
+                L::load(wt.add(GROUP * k)).mul(v)
+            };
+            let mut acc = [L::splat(0.0); 4];
+            let quads = c / 4;
+            for q in 0..quads {
+                for (m, a) in acc.iter_mut().enumerate() {
+                    *a = a.add(term(4 * q + m));
+                }
+            }
+            let mut tail = L::splat(0.0);
+            for k in 4 * quads..c {
+                tail = tail.add(term(k));
+            }
+            let lap = acc[0].add(acc[1]).add(acc[2].add(acc[3])).add(tail);
+            let ti = L::load(origin.wrapping_add(r));
+            let inv = L::load(self.inv_cap.as_ptr().add(r));
+            let v = ti.add(L::splat(self.dt).mul(lap.mul(inv))).to_array();
+            out.copy_from_slice(&v);
+            v.iter().all(|&x| valid(x))
+        }
+    }
+
+    /// The wavefront over one block: at front f, step 0 computes rows
+    /// f..f + 4 and step k rows f - k lag..f - k lag + 4, whose neighbours'
+    /// step-(k-1) values (rows up to f - k lag + 3 + bw) are done and still in
+    /// cache. The lag is the bandwidth plus [`SLACK`] rows, rounded up to a
+    /// multiple of four (so every front's rows are whole groups), and a step
+    /// never waits on a value the step before it has only just computed. Step
+    /// k covers the rows within (s - 1 - k) bandwidths of the block (clipped
+    /// to the cloud); a shared group wholly inside that range runs as one
+    /// vector ([`Self::four`]), any other row alone ([`Self::one`]).
     #[inline(always)]
     fn block<L: Lane<4>>(&self, t: &[f64], out: &mut [f64], mid: &mut [f64], sp: &Span) -> bool {
         let (s, bw) = (self.steps, self.bw);
-        let lag = bw + SLACK;
+        let lag = (bw + SLACK).next_multiple_of(GROUP);
         let span = sp.ehi - sp.elo;
         // rows a[k]..b[k] of step k
         let mut a = [0usize; PASS];
@@ -238,28 +303,44 @@ impl<'a> Pass<'a> {
         }
         let (runs, _) = mid.split_at_mut((s - 1) * span);
         let mut ok = true;
-        for f in sp.elo..sp.hi + (s - 1) * lag {
-            if f < b[0] {
-                let v = self.one::<L>(t, 0, f);
-                runs[f - sp.elo] = v;
-                ok &= valid(v);
-            }
-            for k in 1..s {
+        let first = sp.elo - sp.elo % GROUP;
+        for f in (first..sp.hi + (s - 1) * lag).step_by(GROUP) {
+            for k in 0..s {
                 if f < k * lag {
                     break;
                 }
-                let r = f - k * lag;
-                if r < a[k] || r >= b[k] {
+                let g = f - k * lag;
+                let (lo, hi) = (a[k].max(g), b[k].min(g + GROUP));
+                if lo >= hi {
                     continue;
                 }
+                // step k reads the field (k = 0) or step k - 1's run, and
+                // writes its own run or (the last step) the block's rows
                 let (done, cur) = runs.split_at_mut(k * span);
-                let v = self.one::<L>(&done[(k - 1) * span..], sp.elo, r);
-                if k + 1 < s {
-                    cur[r - sp.elo] = v;
+                let (src, from): (&[f64], usize) = if k == 0 {
+                    (t, 0)
                 } else {
-                    out[r - sp.lo] = v;
+                    (&done[(k - 1) * span..], sp.elo)
+                };
+                let (dst, to): (&mut [f64], usize) = if k + 1 < s {
+                    (&mut cur[..span], sp.elo)
+                } else {
+                    (&mut *out, sp.lo)
+                };
+                let e = if hi - lo == GROUP {
+                    self.groups.entries(g / GROUP)
+                } else {
+                    0..0
+                };
+                if !e.is_empty() {
+                    ok &= self.four::<L>(src, from, g, e, &mut dst[g - to..g - to + GROUP]);
+                } else {
+                    for r in lo..hi {
+                        let v = self.one::<L>(src, from, r);
+                        dst[r - to] = v;
+                        ok &= valid(v);
+                    }
                 }
-                ok &= valid(v);
             }
         }
         ok
@@ -428,10 +509,19 @@ impl HeatSolver {
             mids.push(head);
             rest = tail;
         }
+        let groups = self.groups.get_or_insert_with(|| {
+            Groups::build(
+                self.ops.neighbours.offsets(),
+                self.ops.neighbours.indices(),
+                &self.ops.weights,
+                &self.fixed,
+            )
+        });
         let pass = Pass::new(
             self.ops.neighbours.offsets(),
             self.ops.neighbours.indices(),
             &self.ops.weights,
+            groups,
             &self.fixed,
             &self.inv_cap,
             dt,
@@ -480,12 +570,19 @@ impl HeatSolver {
 mod tests {
     use super::*;
 
-    /// A banded pattern (row i: its neighbours i-7..=i+7, some skipped, so
-    /// rows have 8-15 entries and tails of every length), weights, a few
-    /// fixed rows and per-row capacities, all from a fixed-seed LCG.
+    /// Offsets of a shaped pattern's rows (nine: two quads and a tail).
+    const SHAPE: [i64; 9] = [-7, -5, -2, -1, 0, 1, 2, 6, 7];
+
+    /// A banded pattern, weights, a few fixed rows and per-row capacities,
+    /// all from a fixed-seed LCG. Row i's neighbours lie in i-7..=i+7:
+    /// random ones (so rows have 8-15 entries and tails of every length) or,
+    /// `shaped`, those at [`SHAPE`]'s offsets, but for the rows of every
+    /// fifth group of four, which skip some at random (so most groups are
+    /// shared, the others not, and the rows near the ends are cut short).
     #[allow(clippy::type_complexity)]
     fn banded(
         n: usize,
+        shaped: bool,
     ) -> (
         Vec<usize>,
         Vec<u32>,
@@ -504,7 +601,13 @@ mod tests {
         let (mut offsets, mut idx, mut w) = (vec![0usize], vec![], vec![]);
         for i in 0..n {
             for j in i.saturating_sub(7)..(i + 8).min(n) {
-                if j == i || next() < 0.6 {
+                let at = SHAPE.contains(&(j as i64 - i as i64));
+                let keep = if shaped && (i / 4) % 5 != 3 {
+                    at
+                } else {
+                    next() < 0.6
+                };
+                if j == i || keep {
                     idx.push(j as u32);
                     w.push(if j == i { -1.0 } else { 0.2 * next() });
                 }
@@ -527,10 +630,23 @@ mod tests {
 
     #[test]
     fn every_block_of_a_pass_has_the_bits_of_single_steps_on_both_lane_paths() {
-        let n = 3000;
-        let (offsets, indices, w, fixed, inv_cap, t0) = banded(n);
+        // random rows, and shaped ones over three build blocks of groups
+        for (n, shaped) in [(3000, false), (9001, true)] {
+            check_passes(n, shaped);
+        }
+    }
+
+    fn check_passes(n: usize, shaped: bool) {
+        let (offsets, indices, w, fixed, inv_cap, t0) = banded(n, shaped);
         let bw = crate::sparse::bandwidth(&offsets, &indices);
         assert_eq!(bw, 7);
+        let groups = Groups::build(&offsets, &indices, &w, &fixed);
+        let shared = (0..groups.len())
+            .filter(|&g| !groups.entries(g).is_empty())
+            .count();
+        if shaped {
+            assert!(shared > n / 6, "{shared} shared groups of {}", n / 4);
+        }
         let dt = 0.3;
         // s single steps with the scalar row, as fused_step does them
         let single = |s: usize| {
@@ -551,10 +667,17 @@ mod tests {
         };
         for s in 2..=PASS {
             let want = single(s);
-            let pass = Pass::new(&offsets, &indices, &w, &fixed, &inv_cap, dt, bw, s);
+            let pass = Pass::new(&offsets, &indices, &w, &groups, &fixed, &inv_cap, dt, bw, s);
             let reach = (s - 1) * bw;
-            // the first, an inner and the last block of five, and the whole cloud
-            for (lo, hi) in [(0, 600), (1200, 1800), (2400, 3000), (0, 3000)] {
+            // the first, an inner and the last block of about five (their
+            // ends off the groups' four), and the whole cloud
+            let (fifth, last) = (n / 5, 4 * n / 5 - 2);
+            for (lo, hi) in [
+                (0, fifth + 1),
+                (2 * fifth + 3, 3 * fifth + 1),
+                (last, n),
+                (0, n),
+            ] {
                 let sp = Span {
                     lo,
                     hi,
@@ -588,7 +711,9 @@ mod tests {
             }
         }
         // a step that makes a row invalid is flagged (here: an enormous dt)
-        let pass = Pass::new(&offsets, &indices, &w, &fixed, &inv_cap, 1e3, bw, 3);
+        let pass = Pass::new(
+            &offsets, &indices, &w, &groups, &fixed, &inv_cap, 1e3, bw, 3,
+        );
         let sp = Span {
             lo: 0,
             hi: n,
