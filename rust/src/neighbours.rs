@@ -81,40 +81,20 @@ impl NeighbourList {
     /// pair, e.g. a stencil's weights) along with them: rows that are
     /// translates of one another (a lattice's interior) then list their
     /// neighbours at the same offsets, which the explicit heat kernel
-    /// vectorises across rows ([`crate::heat`]). Rows in parallel blocks,
-    /// each sorted alone (an insertion sort: rows are short and come in
-    /// sorted runs, one per cell), so the result is the same for any thread
-    /// count. Panics if `data` is not one value per pair.
+    /// vectorises across rows ([`crate::heat`]). Rows in parallel blocks
+    /// ([`crate::sparse::for_each_row_pair`]), each sorted alone (an
+    /// insertion sort: rows are short and come in sorted runs, one per
+    /// cell), so the result is the same for any thread count. Panics if
+    /// `data` is not one value per pair.
     pub fn sort_rows(&mut self, data: &mut [f64]) {
         assert_eq!(
             data.len(),
             self.indices.len(),
             "one value per neighbour pair"
         );
-        let n = self.len();
-        let offsets = &self.offsets;
-        let bounds: Vec<usize> = (0..=n.div_ceil(CHUNK))
-            .map(|c| offsets[(c * CHUNK).min(n)])
-            .collect();
-        let pieces = crate::sparse::split_by(&mut self.indices, &bounds, 1);
-        let values = crate::sparse::split_by(data, &bounds, 1);
-        let sort = |(c, (idx, val)): (usize, (&mut [u32], &mut [f64]))| {
-            let first = c * CHUNK;
-            let base = offsets[first];
-            for i in first..(first + CHUNK).min(n) {
-                let (s, e) = (offsets[i] - base, offsets[i + 1] - base);
-                insertion_sort(&mut idx[s..e], &mut val[s..e]);
-            }
-        };
-        if n <= PARALLEL_MIN {
-            pieces.into_iter().zip(values).enumerate().for_each(sort);
-        } else {
-            pieces
-                .into_par_iter()
-                .zip(values)
-                .enumerate()
-                .for_each(sort);
-        }
+        crate::sparse::for_each_row_pair(&self.offsets, &mut self.indices, data, |_, idx, val| {
+            insertion_sort(idx, val)
+        });
     }
 
     /// The reference O(N^2) search, for tests.

@@ -152,31 +152,71 @@ pub fn update(out: &mut [f64], f: impl Fn(usize, f64) -> f64 + Sync) {
 /// its own call alone, so the result is the same for any thread count. A
 /// 1e7-particle Laplacian's 2e8 weights took ~0.4 s to scale on one thread.
 pub fn for_each_row(offsets: &[usize], data: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync) {
-    let n = offsets.len().saturating_sub(1);
-    if n == 0 {
-        return; // (no rows, or not even the leading offset)
-    }
-    let block = |first: usize, rows: &[usize], piece: &mut [f64]| {
+    each_block(row_blocks(offsets, data), |(first, rows, piece)| {
         let base = rows[0];
         for (k, w) in rows.windows(2).enumerate() {
             f(first + k, &mut piece[w[0] - base..w[1] - base]);
         }
-    };
-    if n <= ROWS {
-        block(0, offsets, &mut data[offsets[0]..offsets[n]]);
-        return;
+    });
+}
+
+/// [`for_each_row`] over two CSR arrays of one layout at once (e.g. a
+/// pattern's indices and its weights): `f(i, a_row_i, b_row_i)`.
+pub fn for_each_row_pair<A: Send, B: Send>(
+    offsets: &[usize],
+    a: &mut [A],
+    b: &mut [B],
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync,
+) {
+    let blocks: Vec<_> = row_blocks(offsets, a)
+        .into_iter()
+        .zip(row_blocks(offsets, b))
+        .map(|((first, rows, pa), (_, _, pb))| (first, rows, pa, pb))
+        .collect();
+    each_block(blocks, |(first, rows, pa, pb)| {
+        let base = rows[0];
+        for (k, w) in rows.windows(2).enumerate() {
+            let row = w[0] - base..w[1] - base;
+            f(first + k, &mut pa[row.clone()], &mut pb[row]);
+        }
+    });
+}
+
+/// The blocks of [`ROWS`] rows of a CSR array: each block's first row, its
+/// offsets (its end included) and its part of `data` (none without rows).
+#[allow(clippy::type_complexity)]
+fn row_blocks<'a, T>(
+    offsets: &'a [usize],
+    data: &'a mut [T],
+) -> Vec<(usize, &'a [usize], &'a mut [T])> {
+    let n = offsets.len().saturating_sub(1);
+    if n == 0 {
+        return Vec::new(); // (no rows, or not even the leading offset)
     }
     let bounds: Vec<usize> = (0..=n.div_ceil(ROWS))
         .map(|c| offsets[(c * ROWS).min(n)])
         .collect();
     // (split_by reads only the bounds' differences)
     split_by(&mut data[bounds[0]..], &bounds, 1)
-        .into_par_iter()
+        .into_iter()
         .enumerate()
-        .for_each(|(c, piece)| {
-            let first = c * ROWS;
-            block(first, &offsets[first..=(first + ROWS).min(n)], piece);
-        });
+        .map(|(c, piece)| {
+            (
+                c * ROWS,
+                &offsets[c * ROWS..=((c + 1) * ROWS).min(n)],
+                piece,
+            )
+        })
+        .collect()
+}
+
+/// `f` on every block, in parallel when there are several.
+fn each_block<P: Send>(blocks: Vec<P>, f: impl Fn(P) + Sync) {
+    if blocks.len() <= 1 {
+        blocks.into_iter().for_each(f);
+    } else {
+        blocks.into_par_iter().for_each(&f);
+    }
 }
 
 /// The largest |j - i| over a CSR pattern (its bandwidth), rows scanned in
@@ -297,6 +337,12 @@ mod tests {
     fn row_by_row_visits_each_row_once_and_the_bandwidth_is_the_largest_offset() {
         for_each_row(&[], &mut [], |_, _| unreachable!());
         for_each_row(&[0], &mut [], |_, _| unreachable!());
+        for_each_row_pair(
+            &[0],
+            &mut [0u32; 0],
+            &mut [0.0f64; 0],
+            |_, _, _| unreachable!(),
+        );
         assert_eq!(bandwidth(&[], &[]), 0);
         for n in [1, 5, ROWS, ROWS + 1, 3 * ROWS + 17] {
             let (offsets, indices) = pattern(n);
@@ -324,6 +370,24 @@ mod tests {
                 });
                 assert_eq!(data, expected, "n = {n}, {threads} threads");
                 assert_eq!(bw, brute, "n = {n}, {threads} threads");
+                // the pair version: both arrays' rows, with their index
+                let (mut rows, mut tags) = (indices.clone(), vec![-1.0; indices.len()]);
+                on_threads(threads, || {
+                    for_each_row_pair(&offsets, &mut rows, &mut tags, |i, r, t| {
+                        assert_eq!(r, &indices[offsets[i]..offsets[i + 1]]);
+                        for (k, w) in t.iter_mut().enumerate() {
+                            assert_eq!(*w, -1.0, "row {i} visited twice");
+                            *w = (i * 1000 + offsets[i] + k) as f64;
+                        }
+                        r.reverse();
+                    })
+                });
+                assert_eq!(tags, expected, "pair, n = {n}, {threads} threads");
+                for i in 0..n {
+                    let mut r = rows[offsets[i]..offsets[i + 1]].to_vec();
+                    r.reverse();
+                    assert_eq!(r, &indices[offsets[i]..offsets[i + 1]]);
+                }
             }
         }
     }
