@@ -5,10 +5,13 @@
 //! `|x_j - x_i| <= radius_i` (for MSPH, `radius_i = 2 h_i`), and i is always
 //! its own neighbour. The relation is not symmetric when h varies.
 //!
-//! Cells have the side of the largest radius, so each particle scans its own
-//! cell and the 3^D - 1 around it. The cell table is a dense array when the
-//! cloud's bounding box holds at most a few cells per particle, and a hash map
-//! otherwise (clustered clouds with outliers), so memory stays O(N).
+//! Each particle scans the cells that the box from `x_i - radius_i` to
+//! `x_i + radius_i` overlaps. The cell table is a dense array when the
+//! cloud's bounding box holds at most a few cells per particle, with cells of
+//! half the largest radius (in 2D a block of 5 x 5 cells, 2.5 radii wide,
+//! instead of 3 x 3 cells of one radius, 3 wide: ~30% fewer candidates), and
+//! otherwise a hash map with cells of the largest radius (clustered clouds
+//! with outliers), so memory stays O(N).
 //! The order of each particle's neighbours is fixed (cell by cell, then by
 //! index), so the list is identical for any number of threads;
 //! [`NeighbourList::sort_rows`] puts each row in index order.
@@ -342,9 +345,13 @@ fn dist2<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
     s
 }
 
+/// Cells per largest radius of a dense table (see [`Grid::new`]).
+const FINE: usize = 2;
+
 /// Particles sorted by cell, with either a dense or a hashed cell table.
 struct Grid<const D: usize> {
     lo: [f64; D],
+    /// cell side: the largest radius, or half of it (a dense table, see [`Grid::new`])
     cell: f64,
     dims: [usize; D],
     /// particle indices sorted by cell (stable: by index within a cell)
@@ -384,36 +391,48 @@ impl<const D: usize> Grid<D> {
         } else {
             points.par_iter().map(|p| (*p, *p)).reduce(|| empty, merge)
         };
-        let mut dims = [1usize; D];
-        let mut ncells = 1.0f64;
+        let largest = cell;
         for k in 0..D {
-            let span = (hi[k] - lo[k]) / cell;
+            let span = (hi[k] - lo[k]) / largest;
             if !(span < 1e15) {
                 return Err(CoreError::input(
                     "points",
                     format!(
-                        "the cloud spans {:e} along axis {k} but the largest kernel support is {cell:e}; \
+                        "the cloud spans {:e} along axis {k} but the largest kernel support is {largest:e}; \
                          a ratio above 1e15 cannot be resolved in double precision (rescale the problem)",
                         hi[k] - lo[k]
                     ),
                 ));
             }
-            dims[k] = span as usize + 1;
-            ncells *= dims[k] as f64;
         }
-        let dense = match table {
+        // cells per axis and in all for cells of side `largest / reach`
+        let shape = |reach: usize| {
+            let mut dims = [1usize; D];
+            let mut ncells = 1.0f64;
+            for k in 0..D {
+                dims[k] = ((hi[k] - lo[k]) / (largest / reach as f64)) as usize + 1;
+                ncells *= dims[k] as f64;
+            }
+            (dims, ncells)
+        };
+        let fits = |ncells: f64| match table {
             // forced dense still refuses a table too large to allocate
             CellTable::Dense => ncells <= (1u64 << 26) as f64,
             CellTable::Hashed => false,
             CellTable::Auto => ncells <= (4 * n + 1024) as f64,
         };
-        let coord = |p: &[f64; D]| -> [usize; D] {
-            let mut c = [0usize; D];
-            for k in 0..D {
-                c[k] = (((p[k] - lo[k]) / cell) as usize).min(dims[k] - 1);
+        // a dense table takes cells of half the largest support where they
+        // fit: a particle then scans 5^D cells, a (2.5 r)^D block, instead
+        // of 3^D cells of side r, a (3 r)^D block (in 2D 30% fewer
+        // candidates; each row of cells is still one range of `sorted`)
+        let (reach, (dims, ncells), dense) = match shape(FINE) {
+            fine if fits(fine.1) => (FINE, fine, true),
+            _ => {
+                let coarse = shape(1);
+                (1, coarse, fits(coarse.1))
             }
-            c
         };
+        let cell = largest / reach as f64;
         let mut grid = Grid {
             lo,
             cell,
@@ -422,6 +441,8 @@ impl<const D: usize> Grid<D> {
             sorted_points: Vec::new(),
             cells: Cells::Dense(Vec::new()),
         };
+        let coord =
+            |p: &[f64; D]| -> [usize; D] { std::array::from_fn(|k| grid.axis_cell(k, p[k])) };
         if dense {
             let nc = ncells as usize;
             let keys: Vec<u32> = collect_indexed(n, |i| grid.linear(&coord(&points[i])) as u32);
@@ -461,6 +482,13 @@ impl<const D: usize> Grid<D> {
         Ok(grid)
     }
 
+    /// The cell index along axis k of coordinate x (clamped to the table;
+    /// monotone in x).
+    #[inline]
+    fn axis_cell(&self, k: usize, x: f64) -> usize {
+        (((x - self.lo[k]) / self.cell) as usize).min(self.dims[k] - 1)
+    }
+
     #[inline]
     fn linear(&self, c: &[usize; D]) -> usize {
         let mut l = 0;
@@ -489,12 +517,17 @@ impl<const D: usize> Grid<D> {
     fn gather(&self, points: &[[f64; D]], i: usize, r: f64, out: &mut Vec<u32>) {
         let p = &points[i];
         let r2 = r * r;
+        // the cells that can hold a point within r of p along each axis:
+        // those of p - r and p + r (widened by a relative 1e-12, past the
+        // rounding of the distance test) by the map that placed the points,
+        // which is monotone, so no neighbour is missed for any spacing or
+        // offset (p's own cell +- 1 missed some at exactly r on lattices)
+        let margin = r * (1.0 + 1e-12);
         let mut lo = [0usize; D];
         let mut hi = [0usize; D];
         for k in 0..D {
-            let c = (((p[k] - self.lo[k]) / self.cell) as usize).min(self.dims[k] - 1);
-            lo[k] = c.saturating_sub(1);
-            hi[k] = (c + 1).min(self.dims[k] - 1);
+            lo[k] = self.axis_cell(k, p[k] - margin);
+            hi[k] = self.axis_cell(k, p[k] + margin);
         }
         let dense = matches!(self.cells, Cells::Dense(_));
         // odometer over the block of cells, first axis fastest (whole rows
@@ -602,6 +635,40 @@ mod tests {
                     (start.clone(), order.clone()),
                     "n {n}, nc {nc}, blocks {blocks}"
                 );
+            }
+        }
+    }
+
+    /// Lattices with neighbours at exactly the radius (m spacings; inexact
+    /// spacings and offsets), searched on both tables, give the brute-force
+    /// sets: the block of cells is that of p - r to p + r. (Scanning p's own
+    /// cell +- 1 missed 8 of these 360 lattices' neighbours, e.g. spacing
+    /// 0.1, offset 0.3, radius 3 spacings.)
+    #[test]
+    fn neighbours_at_exactly_the_radius_are_found_on_lattices() {
+        let side = 25;
+        for dx in [0.1, 0.3, 1.0 / 3.0, 0.07, 7e-3, 0.123456789] {
+            for off in [0.0, 0.3, -1.7, 12.345, 1e3 / 7.0] {
+                for m in [1.0, 2.0, 3.0, 2.4, 5f64.sqrt(), 8f64.sqrt()] {
+                    let pts: Vec<[f64; 2]> = (0..side * side)
+                        .map(|k| {
+                            [
+                                off + (k % side) as f64 * dx,
+                                0.5 * off + (k / side) as f64 * dx,
+                            ]
+                        })
+                        .collect();
+                    let radius = vec![m * dx; pts.len()];
+                    let brute = NeighbourList::brute_force(&pts, &radius);
+                    for table in [CellTable::Dense, CellTable::Hashed] {
+                        let list = NeighbourList::build_with(&pts, &radius, table).unwrap();
+                        assert_eq!(
+                            sorted_rows(&list),
+                            sorted_rows(&brute),
+                            "spacing {dx}, offset {off}, radius {m} spacings, {table:?}"
+                        );
+                    }
+                }
             }
         }
     }
