@@ -641,9 +641,10 @@ mod tests {
 
     /// Lattices with neighbours at exactly the radius (m spacings; inexact
     /// spacings and offsets), searched on both tables, give the brute-force
-    /// sets: the block of cells is that of p - r to p + r. (Scanning p's own
-    /// cell +- 1 missed 8 of these 360 lattices' neighbours, e.g. spacing
-    /// 0.1, offset 0.3, radius 3 spacings.)
+    /// sets: the block of cells is that of p - r to p + r. (The old block,
+    /// p's own cell +- 1, missed neighbours on 3 of these 180 lattices on
+    /// either table: spacing 0.1, 0.3 or 1/3, offset 0.3, radius 3 spacings;
+    /// p's cell +- 2 of the finer dense cells on 5.)
     #[test]
     fn neighbours_at_exactly_the_radius_are_found_on_lattices() {
         let side = 25;
