@@ -176,7 +176,8 @@ pub struct HeatSolver {
     /// scratch: the next temperatures (fused steps) and the multi-step halos
     t_next: Vec<f64>,
     halo: Vec<f64>,
-    /// the multi-step kernel's row groups, built on its first pass
+    /// the multi-step kernel's row groups, built on its first pass from
+    /// `ops` and `fixed` (neither changes after construction)
     groups: Option<groups::Groups>,
     /// scratch: SSP-RK3's stage temperatures and conversions
     stages: [Vec<f64>; 4],

@@ -153,9 +153,8 @@ pub fn update(out: &mut [f64], f: impl Fn(usize, f64) -> f64 + Sync) {
 /// 1e7-particle Laplacian's 2e8 weights took ~0.4 s to scale on one thread.
 pub fn for_each_row(offsets: &[usize], data: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync) {
     each_block(row_blocks(offsets, data), |(first, rows, piece)| {
-        let base = rows[0];
-        for (k, w) in rows.windows(2).enumerate() {
-            f(first + k, &mut piece[w[0] - base..w[1] - base]);
+        for (i, row) in rows_of(first, rows) {
+            f(i, &mut piece[row]);
         }
     });
 }
@@ -174,10 +173,8 @@ pub fn for_each_row_pair<A: Send, B: Send>(
         .map(|((first, rows, pa), (_, _, pb))| (first, rows, pa, pb))
         .collect();
     each_block(blocks, |(first, rows, pa, pb)| {
-        let base = rows[0];
-        for (k, w) in rows.windows(2).enumerate() {
-            let row = w[0] - base..w[1] - base;
-            f(first + k, &mut pa[row.clone()], &mut pb[row]);
+        for (i, row) in rows_of(first, rows) {
+            f(i, &mut pa[row.clone()], &mut pb[row]);
         }
     });
 }
@@ -208,6 +205,18 @@ fn row_blocks<'a, T>(
             )
         })
         .collect()
+}
+
+/// Each row of a block from [`row_blocks`] (its first row, its offsets) with
+/// its range in the block's part of the data.
+fn rows_of(
+    first: usize,
+    rows: &[usize],
+) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> + '_ {
+    let base = rows[0];
+    rows.windows(2)
+        .enumerate()
+        .map(move |(k, w)| (first + k, w[0] - base..w[1] - base))
 }
 
 /// `f` on every block, in parallel when there are several.
